@@ -1,0 +1,70 @@
+"""Typed run configuration: the contents of ``run.yaml``, in SI units.
+
+Key names in the YAML carry their units (``gyro_noise_deg_per_s_rthz``); they
+are converted exactly once, when the file is parsed (see ``graphmap.io``), into
+the SI fields below. Unknown keys are an error; optional keys take the defaults
+documented in ``configs/run_example.yaml``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+RUN_FORMAT = "graphmap-run/1"
+
+
+@dataclass(frozen=True)
+class ImuModel:
+    """IMU axes and stochastic error model (white noise densities, bias instability
+    as the stationary sigma of a first-order Gauss-Markov process)."""
+
+    R_body_from_sensor: np.ndarray  # (3, 3); imu.csv values are rotated by it on load
+    gyro_noise_rad_per_s_rthz: float
+    gyro_bias_instability_rad_per_s: float
+    accel_noise_m_per_s2_rthz: float
+    accel_bias_instability_m_per_s2: float
+    bias_correlation_time_s: float
+    axes_label: str = "FRD"  # what run.yaml said: FRD, FLU, or "matrix"
+
+
+@dataclass(frozen=True)
+class OdometerModel:
+    metres_per_pulse: float
+    velocity_noise_m_per_s: float
+    scale_error: float  # k: measured distance = (1 + k) * true distance (known calibration)
+    lever_arm_b_m: np.ndarray  # (3,) IMU -> wheel contact, body frame
+
+
+@dataclass(frozen=True)
+class GnssConfig:
+    lever_arm_b_m: np.ndarray  # (3,) IMU -> the point whose position gnss.csv gives
+    pos_file: str | None = None  # optional RTKLIB .pos file (relative to the run directory)
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    crs: str | None  # projected CRS for easting/northing outputs, e.g. "EPSG:32651"
+
+
+@dataclass(frozen=True)
+class SiteConfig:
+    """Origin of the local ENU frame. Default (None in RunConfig): the entry fix."""
+
+    origin_lat_deg: float
+    origin_lon_deg: float
+    origin_h_m: float
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    format: str
+    name: str
+    imu: ImuModel
+    odometer: OdometerModel
+    gnss: GnssConfig
+    output: OutputConfig
+    site: SiteConfig | None = None
+    stationary_s: tuple[tuple[float, float], ...] | None = None  # still windows, when known
+    pipe_section_m: float | None = None  # length of the straight pipe sections, when known
