@@ -40,7 +40,6 @@ class OdometerModel:
 @dataclass(frozen=True)
 class GnssConfig:
     lever_arm_b_m: np.ndarray  # (3,) IMU -> the point whose position gnss.csv gives
-    pos_file: str | None = None  # optional RTKLIB .pos file (relative to the run directory)
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,7 @@ class GnssFix:
     h_m: float
     sigma_enu_m: np.ndarray  # (3,) sigma_e, sigma_n, sigma_u
     t_s: float | None = None  # instant of the occupation, when given
+    chainage_m: float | None = None  # chainage of a control point, when given instead of t
 
 
 @dataclass(frozen=True)
