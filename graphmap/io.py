@@ -1,0 +1,922 @@
+"""Run directories on disk: loading, validation and atomic writing.
+
+A run directory (one survey pass) holds these files; column names are the
+constants below, units are SI except where noted.
+
+=========================== ======== ==========================================
+file                        required columns / contents
+=========================== ======== ==========================================
+``run.yaml``                yes      metadata, see ``configs/run_example.yaml``
+``imu.csv``                 yes      ``IMU_COLUMNS``: t [s], wx wy wz [rad/s],
+                                     fx fy fz [m/s^2], in the sensor axes that
+                                     run.yaml ``imu.axes`` declares
+``odometer.csv``            yes      ``ODOMETER_COLUMNS``: t [s], count
+                                     (cumulative pulses, integer); optional
+                                     ``count2`` (a second wheel)
+``gnss.csv``                yes      ``GNSS_COLUMNS``: name, lat lon [deg],
+                                     h [m, ellipsoidal], sigma_e sigma_n
+                                     sigma_u [m]; optional columns ``t`` [s]
+                                     and ``chainage`` [m] (cells may be empty)
+``markers.csv``             no       ``MARKER_COLUMNS``: t [s], chainage [m]
+``truth.csv``               no       ``TRUTH_COLUMNS``: chainage [m], lat lon
+                                     [deg], h [m]
+``truth_trajectory.csv``    no       ``TRUTH_TRAJECTORY_COLUMNS``: t, lat, lon,
+                                     h, vn ve vd [m/s], roll pitch heading
+                                     [deg] (radians in memory)
+``sim_truth.yaml``          no       simulator truth (``SIM_TRUTH_KEYS``)
+=========================== ======== ==========================================
+
+Loading (``load_run``) rotates the IMU vectors into the FRD body frame with
+``R_body_from_sensor``. Every problem is a ``graphmap.errors.InputError``
+naming the file and the 1-based line (CSV: header = line 1, first data row =
+line 2; YAML: the line of the offending key), e.g. ``imu.csv:5: column 'wx':
+non-numeric value 'abc'``.
+
+Decisions
+---------
+* CSV columns that the table does not define are **rejected** (line 1): a typo
+  such as ``sigma_E`` must not silently drop a column. Column order is free.
+* Blank lines inside a CSV are errors (they keep the line numbering honest).
+* ``write_run`` writes ``imu.csv`` **in the sensor axes of run.yaml** (the
+  body-frame arrays rotated back by ``R_body_from_sensor.T``) and writes
+  run.yaml's ``imu.axes`` unchanged, so ``load_run(write_run(run))`` gives back
+  both the configuration and the body-frame arrays (bit-exact for FRD and FLU).
+* Floats are written with the shortest repr that round-trips (exact).
+* Plain YAML scalars such as ``1e-3`` (a string to YAML 1.1) are accepted as
+  numbers; quoted strings are not.
+* Noise densities and bias instabilities may be zero (negative is an error);
+  ``metres_per_pulse``, ``bias_correlation_time_s``, ``pipe_section_m`` and
+  GNSS sigmas must be positive.
+
+Writing is atomic: ``write_run`` and ``atomic_directory`` build everything in a
+temporary sibling directory and rename it into place only when complete;
+``atomic_write_text`` does the same for one file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import math
+import os
+import re
+import shutil
+import tempfile
+import warnings
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import numpy as np
+import pandas as pd
+import yaml
+
+from graphmap import units
+from graphmap.config import (
+    RUN_FORMAT,
+    GnssConfig,
+    ImuModel,
+    OdometerModel,
+    OutputConfig,
+    RunConfig,
+    SiteConfig,
+)
+from graphmap.errors import InputError
+from graphmap.geodesy import check_projected_crs
+from graphmap.rundata import (
+    GnssFix,
+    ImuData,
+    Markers,
+    OdometerData,
+    Run,
+    SimulationTruth,
+    TruthCentreline,
+    TruthTrajectory,
+)
+
+# --- file names ----------------------------------------------------------------
+RUN_YAML = "run.yaml"
+IMU_CSV = "imu.csv"
+ODOMETER_CSV = "odometer.csv"
+GNSS_CSV = "gnss.csv"
+MARKERS_CSV = "markers.csv"
+TRUTH_CSV = "truth.csv"
+TRUTH_TRAJECTORY_CSV = "truth_trajectory.csv"
+SIM_TRUTH_YAML = "sim_truth.yaml"
+
+# --- columns per table -----------------------------------------------------------
+IMU_COLUMNS = ("t", "wx", "wy", "wz", "fx", "fy", "fz")
+IMU_GYRO_COLUMNS = ("wx", "wy", "wz")
+IMU_ACCEL_COLUMNS = ("fx", "fy", "fz")
+ODOMETER_COLUMNS = ("t", "count")
+ODOMETER_OPTIONAL_COLUMNS = ("count2",)
+GNSS_COLUMNS = ("name", "lat", "lon", "h", "sigma_e", "sigma_n", "sigma_u")
+GNSS_OPTIONAL_COLUMNS = ("t", "chainage")
+GNSS_REQUIRED_NAMES = ("entry", "exit")
+MARKER_COLUMNS = ("t", "chainage")
+TRUTH_COLUMNS = ("chainage", "lat", "lon", "h")
+TRUTH_TRAJECTORY_COLUMNS = ("t", "lat", "lon", "h", "vn", "ve", "vd", "roll", "pitch", "heading")
+
+# --- run.yaml defaults (the one place; configs/run_example.yaml documents them) ---
+DEFAULT_IMU_AXES = "FRD"
+# Microstrain 3DM-GX3-45 (thesis Chapter 6)
+DEFAULT_GYRO_NOISE_DEG_PER_S_RTHZ = 0.03
+DEFAULT_GYRO_BIAS_INSTABILITY_DEG_PER_H = 18.0
+DEFAULT_ACCEL_NOISE_M_PER_S2_RTHZ = 0.0008
+DEFAULT_ACCEL_BIAS_INSTABILITY_M_PER_S2 = 0.0004
+DEFAULT_BIAS_CORRELATION_TIME_S = 100.0
+DEFAULT_ODOMETER_VELOCITY_NOISE_M_PER_S = 0.021
+DEFAULT_ODOMETER_SCALE_ERROR = 0.0
+DEFAULT_ODOMETER_LEVER_ARM_B_M = (0.0, 0.0, 0.0)
+DEFAULT_GNSS_LEVER_ARM_B_M = (0.0, 0.0, 0.0)
+DEFAULT_OUTPUT_CRS: str | None = None
+DEFAULT_SITE: SiteConfig | None = None  # local ENU origin = the entry fix
+DEFAULT_STATIONARY_S = None  # detected from the IMU
+DEFAULT_PIPE_SECTION_M = None
+
+# Named sensor axes: R_body_from_sensor (v_body = R @ v_sensor), body = FRD
+NAMED_AXES = {
+    "FRD": np.eye(3),
+    "FLU": np.diag([1.0, -1.0, -1.0]),
+}
+ROTATION_TOLERANCE = 1e-6  # |R^T R - I| and |det R - 1| allowed for a matrix in imu.axes
+
+RUN_TOP_KEYS = ("format", "name", "imu", "odometer", "gnss", "output", "site", "stationary_s",
+                "pipe_section_m")
+RUN_REQUIRED_TOP_KEYS = ("format", "name", "imu", "odometer")
+IMU_KEYS = ("axes", "gyro_noise_deg_per_s_rthz", "gyro_bias_instability_deg_per_h",
+            "accel_noise_m_per_s2_rthz", "accel_bias_instability_m_per_s2", "bias_correlation_time_s")
+ODOMETER_KEYS = ("metres_per_pulse", "velocity_noise_m_per_s", "scale_error", "lever_arm_b_m")
+ODOMETER_REQUIRED_KEYS = ("metres_per_pulse",)
+GNSS_KEYS = ("lever_arm_b_m",)
+OUTPUT_KEYS = ("crs",)
+SITE_KEYS = ("origin_lat_deg", "origin_lon_deg", "origin_h_m")
+
+SIM_TRUTH_KEYS = ("odometer_scale_error", "mount_pitch_deg", "mount_heading_deg",
+                  "gyro_bias_turn_on_deg_per_h", "accel_bias_turn_on_m_per_s2", "slips_s",
+                  "stationary_s")
+
+
+# =================================================================================
+# YAML with line numbers
+# =================================================================================
+def _line(node: yaml.Node | None) -> int | None:
+    return None if node is None else node.start_mark.line + 1
+
+
+def _compose(text: str, path: str | Path) -> yaml.Node | None:
+    try:
+        return yaml.compose(text, Loader=yaml.SafeLoader)
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        line = None if mark is None else mark.line + 1
+        raise InputError(path, line, f"invalid YAML: {exc.problem or exc}") from None
+    except yaml.YAMLError as exc:
+        raise InputError(path, None, f"invalid YAML: {exc}") from None
+
+
+class _Yaml:
+    """Typed access to composed YAML nodes, raising InputError with the node's line."""
+
+    def __init__(self, path: str | Path):
+        self.path = path
+        self._constructor = yaml.constructor.SafeConstructor()
+
+    def error(self, node: yaml.Node | None, message: str) -> InputError:
+        return InputError(self.path, _line(node), message)
+
+    def value(self, node: yaml.Node):
+        try:
+            return self._constructor.construct_object(node, deep=True)
+        except yaml.YAMLError as exc:
+            raise self.error(node, f"invalid value: {exc}") from None
+
+    def mapping(self, node: yaml.Node | None, what: str, allowed: Sequence[str],
+                required: Sequence[str] = ()) -> dict[str, tuple[yaml.Node, yaml.Node]]:
+        """{key: (key_node, value_node)}; unknown, duplicate and missing keys are errors."""
+        if not isinstance(node, yaml.MappingNode):
+            raise self.error(node, f"{what} must be a mapping of keys to values")
+        out: dict[str, tuple[yaml.Node, yaml.Node]] = {}
+        for key_node, value_node in node.value:
+            key = self.value(key_node) if isinstance(key_node, yaml.ScalarNode) else None
+            if not isinstance(key, str):
+                raise self.error(key_node, f"{what}: keys must be strings")
+            if key in out:
+                raise self.error(key_node, f"{what}: duplicate key {key!r}")
+            if key not in allowed:
+                raise self.error(key_node, f"{what}: unknown key {key!r} (allowed: {', '.join(allowed)})")
+            out[key] = (key_node, value_node)
+        for key in required:
+            if key not in out:
+                raise self.error(node, f"{what}: missing required key {key!r}")
+        return out
+
+    def is_null(self, node: yaml.Node) -> bool:
+        return isinstance(node, yaml.ScalarNode) and node.tag == "tag:yaml.org,2002:null"
+
+    def string(self, node: yaml.Node, name: str) -> str:
+        v = self.value(node) if isinstance(node, yaml.ScalarNode) else None
+        if not isinstance(v, str) or not v.strip():
+            raise self.error(node, f"{name} must be a non-empty string")
+        return v
+
+    def number(self, node: yaml.Node, name: str, *, minimum: float | None = None,
+               positive: bool = False, maximum: float | None = None) -> float:
+        v = self.value(node) if isinstance(node, yaml.ScalarNode) else None
+        if isinstance(v, str) and node.style is None:  # YAML 1.1 reads 1e-3 as a string
+            try:
+                v = float(v)
+            except ValueError:
+                pass
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise self.error(node, f"{name} must be a number, got {_show(node)}")
+        v = float(v)
+        if not math.isfinite(v):
+            raise self.error(node, f"{name} must be finite, got {v}")
+        if positive and not v > 0:
+            raise self.error(node, f"{name} must be positive, got {v!r}")
+        if minimum is not None and v < minimum:
+            raise self.error(node, f"{name} must be >= {minimum!r}, got {v!r}")
+        if maximum is not None and v > maximum:
+            raise self.error(node, f"{name} must be <= {maximum!r}, got {v!r}")
+        return v
+
+    def sequence(self, node: yaml.Node, name: str, length: int | None = None) -> list[yaml.Node]:
+        if not isinstance(node, yaml.SequenceNode):
+            raise self.error(node, f"{name} must be a list, got {_show(node)}")
+        if length is not None and len(node.value) != length:
+            raise self.error(node, f"{name} must have {length} elements, got {len(node.value)}")
+        return list(node.value)
+
+    def vector3(self, node: yaml.Node, name: str) -> np.ndarray:
+        items = self.sequence(node, name, 3)
+        return np.array([self.number(n, f"{name}[{i}]") for i, n in enumerate(items)])
+
+    def windows(self, node: yaml.Node, name: str) -> tuple[tuple[float, float], ...]:
+        out = []
+        for i, item in enumerate(self.sequence(node, name)):
+            pair = self.sequence(item, f"{name}[{i}]", 2)
+            t0 = self.number(pair[0], f"{name}[{i}][0]")
+            t1 = self.number(pair[1], f"{name}[{i}][1]")
+            if not t1 > t0:
+                raise self.error(item, f"{name}[{i}]: window end {t1!r} must be after its start {t0!r}")
+            out.append((t0, t1))
+        return tuple(out)
+
+
+def _show(node: yaml.Node) -> str:
+    if isinstance(node, yaml.ScalarNode):
+        return repr(node.value)
+    return "a list" if isinstance(node, yaml.SequenceNode) else "a mapping"
+
+
+# =================================================================================
+# run.yaml
+# =================================================================================
+def parse_run_config(text: str, path: str | Path = RUN_YAML) -> RunConfig:
+    """Parse the text of a run.yaml into a RunConfig (SI units, radians)."""
+    y = _Yaml(path)
+    root = _compose(text, path)
+    if root is None:
+        raise InputError(path, 1, "empty file; expected the run.yaml keys (format, name, imu, odometer)")
+    top = y.mapping(root, "run.yaml", RUN_TOP_KEYS, RUN_REQUIRED_TOP_KEYS)
+
+    fmt_node = top["format"][1]
+    fmt = y.string(fmt_node, "format")
+    if fmt != RUN_FORMAT:
+        raise y.error(fmt_node, f"format must be {RUN_FORMAT!r}, got {fmt!r}")
+    name = y.string(top["name"][1], "name")
+
+    imu = _parse_imu(y, top["imu"][1])
+    odometer = _parse_odometer(y, top["odometer"][1])
+
+    gnss_lever = np.array(DEFAULT_GNSS_LEVER_ARM_B_M, float)
+    if "gnss" in top and not y.is_null(top["gnss"][1]):
+        g = y.mapping(top["gnss"][1], "gnss", GNSS_KEYS)
+        if "lever_arm_b_m" in g:
+            gnss_lever = y.vector3(g["lever_arm_b_m"][1], "gnss.lever_arm_b_m")
+
+    crs = DEFAULT_OUTPUT_CRS
+    if "output" in top and not y.is_null(top["output"][1]):
+        o = y.mapping(top["output"][1], "output", OUTPUT_KEYS)
+        if "crs" in o and not y.is_null(o["crs"][1]):
+            crs_node = o["crs"][1]
+            v = y.value(crs_node) if isinstance(crs_node, yaml.ScalarNode) else None
+            if isinstance(v, int) and not isinstance(v, bool):
+                v = f"EPSG:{v}"
+            if not isinstance(v, str) or not v.strip():
+                raise y.error(crs_node, "output.crs must be a CRS string such as 'EPSG:32651'")
+            try:
+                check_projected_crs(v)
+            except ValueError as exc:
+                raise y.error(crs_node, f"output.crs: {exc}") from None
+            crs = v
+
+    site = DEFAULT_SITE
+    if "site" in top and not y.is_null(top["site"][1]):
+        s = y.mapping(top["site"][1], "site", SITE_KEYS, SITE_KEYS)
+        site = SiteConfig(
+            origin_lat_deg=y.number(s["origin_lat_deg"][1], "site.origin_lat_deg", minimum=-90, maximum=90),
+            origin_lon_deg=y.number(s["origin_lon_deg"][1], "site.origin_lon_deg", minimum=-180, maximum=180),
+            origin_h_m=y.number(s["origin_h_m"][1], "site.origin_h_m"),
+        )
+
+    stationary = DEFAULT_STATIONARY_S
+    if "stationary_s" in top and not y.is_null(top["stationary_s"][1]):
+        stationary = y.windows(top["stationary_s"][1], "stationary_s")
+
+    pipe_section = DEFAULT_PIPE_SECTION_M
+    if "pipe_section_m" in top and not y.is_null(top["pipe_section_m"][1]):
+        pipe_section = y.number(top["pipe_section_m"][1], "pipe_section_m", positive=True)
+
+    return RunConfig(format=fmt, name=name, imu=imu, odometer=odometer,
+                     gnss=GnssConfig(lever_arm_b_m=gnss_lever), output=OutputConfig(crs=crs),
+                     site=site, stationary_s=stationary, pipe_section_m=pipe_section)
+
+
+def _parse_axes(y: _Yaml, node: yaml.Node) -> tuple[np.ndarray, str]:
+    if isinstance(node, yaml.ScalarNode):
+        label = y.value(node)
+        if isinstance(label, str) and label in NAMED_AXES:
+            return NAMED_AXES[label].copy(), label
+        raise y.error(node, f"imu.axes must be one of {', '.join(NAMED_AXES)} or a 3x3 rotation "
+                            f"matrix R_body_from_sensor, got {node.value!r}")
+    rows = y.sequence(node, "imu.axes", 3)
+    R = np.array([[y.number(v, f"imu.axes[{i}][{j}]") for j, v in
+                   enumerate(y.sequence(r, f"imu.axes[{i}]", 3))] for i, r in enumerate(rows)])
+    if (np.abs(R.T @ R - np.eye(3)).max() > ROTATION_TOLERANCE
+            or abs(np.linalg.det(R) - 1.0) > ROTATION_TOLERANCE):
+        raise y.error(node, "imu.axes matrix must be a proper rotation (orthonormal, determinant +1)")
+    return R, "matrix"
+
+
+def _parse_imu(y: _Yaml, node: yaml.Node) -> ImuModel:
+    m = y.mapping(node, "imu", IMU_KEYS)
+
+    def num(key: str, default: float, **kw) -> float:
+        return y.number(m[key][1], f"imu.{key}", **kw) if key in m else float(default)
+
+    R, label = (_parse_axes(y, m["axes"][1]) if "axes" in m
+                else (NAMED_AXES[DEFAULT_IMU_AXES].copy(), DEFAULT_IMU_AXES))
+    return ImuModel(
+        R_body_from_sensor=R,
+        gyro_noise_rad_per_s_rthz=num("gyro_noise_deg_per_s_rthz", DEFAULT_GYRO_NOISE_DEG_PER_S_RTHZ,
+                                      minimum=0.0) * units.DEG_PER_S_RTHZ_TO_RAD_PER_S_RTHZ,
+        gyro_bias_instability_rad_per_s=num("gyro_bias_instability_deg_per_h",
+                                            DEFAULT_GYRO_BIAS_INSTABILITY_DEG_PER_H,
+                                            minimum=0.0) * units.DEG_PER_H_TO_RAD_PER_S,
+        accel_noise_m_per_s2_rthz=num("accel_noise_m_per_s2_rthz", DEFAULT_ACCEL_NOISE_M_PER_S2_RTHZ,
+                                      minimum=0.0),
+        accel_bias_instability_m_per_s2=num("accel_bias_instability_m_per_s2",
+                                            DEFAULT_ACCEL_BIAS_INSTABILITY_M_PER_S2, minimum=0.0),
+        bias_correlation_time_s=num("bias_correlation_time_s", DEFAULT_BIAS_CORRELATION_TIME_S,
+                                    positive=True),
+        axes_label=label,
+    )
+
+
+def _parse_odometer(y: _Yaml, node: yaml.Node) -> OdometerModel:
+    m = y.mapping(node, "odometer", ODOMETER_KEYS, ODOMETER_REQUIRED_KEYS)
+    noise = (y.number(m["velocity_noise_m_per_s"][1], "odometer.velocity_noise_m_per_s", minimum=0.0)
+             if "velocity_noise_m_per_s" in m else DEFAULT_ODOMETER_VELOCITY_NOISE_M_PER_S)
+    k = DEFAULT_ODOMETER_SCALE_ERROR
+    if "scale_error" in m:
+        k = y.number(m["scale_error"][1], "odometer.scale_error")
+        if not k > -1.0:
+            raise y.error(m["scale_error"][1], f"odometer.scale_error must be > -1, got {k!r}")
+    lever = (y.vector3(m["lever_arm_b_m"][1], "odometer.lever_arm_b_m") if "lever_arm_b_m" in m
+             else np.array(DEFAULT_ODOMETER_LEVER_ARM_B_M, float))
+    return OdometerModel(
+        metres_per_pulse=y.number(m["metres_per_pulse"][1], "odometer.metres_per_pulse", positive=True),
+        velocity_noise_m_per_s=float(noise),
+        scale_error=float(k),
+        lever_arm_b_m=lever,
+    )
+
+
+def load_run_config(path: str | Path) -> RunConfig:
+    """Read and parse a run.yaml file."""
+    path = Path(path)
+    return parse_run_config(_read_text(path), path)
+
+
+def _read_text(path: Path) -> str:
+    if not path.is_file():
+        raise InputError(path, None, "file is missing" if not path.exists() else "not a regular file")
+    try:
+        return path.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(path, None, f"cannot read: {exc}") from None
+
+
+# --- writing YAML ------------------------------------------------------------------
+def _yfloat(x: float) -> str:
+    """Shortest exact repr of a float, spelled so that YAML 1.1 reads it as a float."""
+    x = float(x)
+    if not math.isfinite(x):
+        raise ValueError(f"cannot write non-finite value {x!r}")
+    s = repr(x)
+    if "e" in s and "." not in s.split("e")[0]:
+        mant, exp = s.split("e")
+        s = f"{mant}.0e{exp}"
+    return s
+
+
+def _yvec(v) -> str:
+    return "[" + ", ".join(_yfloat(x) for x in np.asarray(v, float).ravel()) + "]"
+
+
+def _ywindows(w) -> str:
+    return "[" + ", ".join(f"[{_yfloat(a)}, {_yfloat(b)}]" for a, b in w) + "]"
+
+
+def _ystr(s: str) -> str:
+    return json.dumps(str(s))  # a JSON string is a valid YAML double-quoted scalar
+
+
+def run_config_to_yaml(cfg: RunConfig) -> str:
+    """run.yaml text for a RunConfig, in the user-facing units of the key names."""
+    imu, odo = cfg.imu, cfg.odometer
+    R = np.asarray(imu.R_body_from_sensor, float)
+    if imu.axes_label in NAMED_AXES and np.array_equal(R, NAMED_AXES[imu.axes_label]):
+        axes = imu.axes_label
+    else:
+        axes = "[" + ", ".join(_yvec(row) for row in R) + "]"
+    lines = [
+        f"format: {cfg.format}",
+        f"name: {_ystr(cfg.name)}",
+        "imu:",
+        f"  axes: {axes}  # imu.csv axes; R_body_from_sensor (body = FRD)",
+        f"  gyro_noise_deg_per_s_rthz: "
+        f"{_yfloat(imu.gyro_noise_rad_per_s_rthz / units.DEG_PER_S_RTHZ_TO_RAD_PER_S_RTHZ)}",
+        f"  gyro_bias_instability_deg_per_h: "
+        f"{_yfloat(imu.gyro_bias_instability_rad_per_s / units.DEG_PER_H_TO_RAD_PER_S)}",
+        f"  accel_noise_m_per_s2_rthz: {_yfloat(imu.accel_noise_m_per_s2_rthz)}",
+        f"  accel_bias_instability_m_per_s2: {_yfloat(imu.accel_bias_instability_m_per_s2)}",
+        f"  bias_correlation_time_s: {_yfloat(imu.bias_correlation_time_s)}",
+        "odometer:",
+        f"  metres_per_pulse: {_yfloat(odo.metres_per_pulse)}",
+        f"  velocity_noise_m_per_s: {_yfloat(odo.velocity_noise_m_per_s)}",
+        f"  scale_error: {_yfloat(odo.scale_error)}  # measured = (1 + k) * true",
+        f"  lever_arm_b_m: {_yvec(odo.lever_arm_b_m)}  # IMU -> wheel contact, body FRD",
+        "gnss:",
+        f"  lever_arm_b_m: {_yvec(cfg.gnss.lever_arm_b_m)}  # IMU -> point gnss.csv positions",
+        "output:",
+        f"  crs: {'null' if cfg.output.crs is None else _ystr(cfg.output.crs)}",
+    ]
+    if cfg.site is not None:
+        lines += ["site:",
+                  f"  origin_lat_deg: {_yfloat(cfg.site.origin_lat_deg)}",
+                  f"  origin_lon_deg: {_yfloat(cfg.site.origin_lon_deg)}",
+                  f"  origin_h_m: {_yfloat(cfg.site.origin_h_m)}"]
+    if cfg.stationary_s is not None:
+        lines.append(f"stationary_s: {_ywindows(cfg.stationary_s)}")
+    if cfg.pipe_section_m is not None:
+        lines.append(f"pipe_section_m: {_yfloat(cfg.pipe_section_m)}")
+    return "\n".join(lines) + "\n"
+
+
+# =================================================================================
+# sim_truth.yaml
+# =================================================================================
+def parse_sim_truth(text: str, path: str | Path = SIM_TRUTH_YAML) -> SimulationTruth:
+    """Parse sim_truth.yaml (angles in degrees, gyro biases in deg/h) into SI units."""
+    y = _Yaml(path)
+    root = _compose(text, path)
+    if root is None:
+        raise InputError(path, 1, "empty file")
+    m = y.mapping(root, "sim_truth.yaml", SIM_TRUTH_KEYS, SIM_TRUTH_KEYS)
+    k = y.number(m["odometer_scale_error"][1], "odometer_scale_error")
+    return SimulationTruth(
+        odometer_scale_error=k,
+        mount_pitch_rad=y.number(m["mount_pitch_deg"][1], "mount_pitch_deg") * units.DEG_TO_RAD,
+        mount_heading_rad=y.number(m["mount_heading_deg"][1], "mount_heading_deg") * units.DEG_TO_RAD,
+        gyro_bias_turn_on_rad_per_s=y.vector3(m["gyro_bias_turn_on_deg_per_h"][1],
+                                              "gyro_bias_turn_on_deg_per_h") * units.DEG_PER_H_TO_RAD_PER_S,
+        accel_bias_turn_on_m_per_s2=y.vector3(m["accel_bias_turn_on_m_per_s2"][1],
+                                              "accel_bias_turn_on_m_per_s2"),
+        slips_s=y.windows(m["slips_s"][1], "slips_s"),
+        stationary_s=y.windows(m["stationary_s"][1], "stationary_s"),
+    )
+
+
+def sim_truth_to_yaml(truth: SimulationTruth) -> str:
+    """sim_truth.yaml text (degrees and deg/h in the file, unit-suffixed keys)."""
+    return "\n".join([
+        "# What only the simulator knows: the true sensor errors of this run.",
+        f"odometer_scale_error: {_yfloat(truth.odometer_scale_error)}  # total k, measured = (1 + k) * true",
+        f"mount_pitch_deg: {_yfloat(truth.mount_pitch_rad / units.DEG_TO_RAD)}",
+        f"mount_heading_deg: {_yfloat(truth.mount_heading_rad / units.DEG_TO_RAD)}",
+        f"gyro_bias_turn_on_deg_per_h: "
+        f"{_yvec(np.asarray(truth.gyro_bias_turn_on_rad_per_s, float) / units.DEG_PER_H_TO_RAD_PER_S)}",
+        f"accel_bias_turn_on_m_per_s2: {_yvec(truth.accel_bias_turn_on_m_per_s2)}",
+        f"slips_s: {_ywindows(truth.slips_s)}  # odometer frozen while moving",
+        f"stationary_s: {_ywindows(truth.stationary_s)}",
+    ]) + "\n"
+
+
+# =================================================================================
+# CSV reading
+# =================================================================================
+def _read_header(path: Path) -> list[str]:
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            first = fh.readline()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(path, None, f"cannot read: {exc}") from None
+    if not first.strip():
+        raise InputError(path, 1, "empty header line; expected the column names")
+    return [c.strip() for c in next(csv.reader([first]))]
+
+
+def _check_header(path: Path, names: list[str], required: Sequence[str], optional: Sequence[str]) -> None:
+    seen = set()
+    for c in names:
+        if c in seen:
+            raise InputError(path, 1, f"duplicate column {c!r}")
+        seen.add(c)
+    missing = [c for c in required if c not in seen]
+    if missing:
+        raise InputError(path, 1, f"missing column(s) {', '.join(map(repr, missing))} "
+                                  f"(header must contain {', '.join(required)})")
+    unknown = [c for c in names if c not in required and c not in optional]
+    if unknown:
+        allowed = ", ".join(tuple(required) + tuple(optional))
+        raise InputError(path, 1, f"unknown column(s) {', '.join(map(repr, unknown))} (allowed: {allowed})")
+
+
+def _first_line_with_extra_fields(path: Path, n_fields: int) -> int | None:
+    with open(path, newline="", encoding="utf-8-sig") as fh:
+        for i, row in enumerate(csv.reader(fh), start=1):
+            if len(row) > n_fields:
+                return i
+    return None
+
+
+def _read_numeric_csv(path: Path, required: Sequence[str], optional: Sequence[str] = (),
+                      min_rows: int = 1) -> dict[str, np.ndarray]:
+    """Read a CSV of numbers; every cell must be a finite number. Returns float64 columns."""
+    if not path.is_file():
+        raise InputError(path, None, "file is missing" if not path.exists() else "not a regular file")
+    names = _read_header(path)
+    _check_header(path, names, required, optional)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", pd.errors.ParserWarning)
+            df = pd.read_csv(path, header=0, names=names, index_col=False, skip_blank_lines=False,
+                             skipinitialspace=True, encoding="utf-8-sig")
+    except pd.errors.ParserWarning:
+        line = _first_line_with_extra_fields(path, len(names))
+        raise InputError(path, line, f"row has more fields than the header's {len(names)}") from None
+    except pd.errors.ParserError as exc:
+        m = re.search(r"Expected (\d+) fields in line (\d+), saw (\d+)", str(exc))
+        if m:
+            raise InputError(path, int(m.group(2)),
+                             f"expected {m.group(1)} fields, saw {m.group(3)}") from None
+        raise InputError(path, None, f"cannot parse CSV: {exc}") from None
+    except (UnicodeDecodeError, OSError, ValueError) as exc:
+        raise InputError(path, None, f"cannot parse CSV: {exc}") from None
+    if len(df) < min_rows:
+        raise InputError(path, 2, f"needs at least {min_rows} data row(s), found {len(df)}")
+    out: dict[str, np.ndarray] = {}
+    for c in names:
+        col = df[c]
+        if col.dtype.kind in "iuf":
+            values = col.to_numpy(dtype=float)
+        else:
+            coerced = pd.to_numeric(col, errors="coerce")
+            bad = np.flatnonzero(coerced.isna().to_numpy() & col.notna().to_numpy())
+            if bad.size:
+                i = int(bad[0])
+                raise InputError(path, i + 2, f"column {c!r}: non-numeric value {str(col.iloc[i])!r}")
+            values = coerced.to_numpy(dtype=float)
+        finite = np.isfinite(values)
+        if not finite.all():
+            i = int(np.flatnonzero(~finite)[0])
+            what = "empty or NaN" if np.isnan(values[i]) else f"not finite ({values[i]!r})"
+            raise InputError(path, i + 2, f"column {c!r}: value is {what}")
+        out[c] = values
+    return out
+
+
+def _require_strictly_increasing(path: Path, values: np.ndarray, column: str) -> None:
+    bad = np.flatnonzero(np.diff(values) <= 0)
+    if bad.size:
+        i = int(bad[0]) + 1  # index of the offending row
+        word = "repeats" if values[i] == values[i - 1] else "goes backwards"
+        raise InputError(path, i + 2, f"column {column!r} must be strictly increasing: "
+                                      f"{values[i]!r} {word} after {values[i - 1]!r}")
+
+
+def _require_range(path: Path, values: np.ndarray, column: str, lo: float, hi: float) -> None:
+    bad = np.flatnonzero((values < lo) | (values > hi))
+    if bad.size:
+        i = int(bad[0])
+        raise InputError(path, i + 2, f"column {column!r}: {values[i]!r} is outside [{lo}, {hi}]")
+
+
+def _require_counts(path: Path, values: np.ndarray, column: str) -> np.ndarray:
+    bad = np.flatnonzero(values != np.round(values))
+    if bad.size:
+        i = int(bad[0])
+        raise InputError(path, i + 2, f"column {column!r}: pulse count {values[i]!r} is not an integer")
+    if np.abs(values).max(initial=0.0) > 2.0**53:
+        i = int(np.flatnonzero(np.abs(values) > 2.0**53)[0])
+        raise InputError(path, i + 2, f"column {column!r}: pulse count {values[i]!r} is too large")
+    back = np.flatnonzero(np.diff(values) < 0)
+    if back.size:
+        i = int(back[0]) + 1
+        raise InputError(path, i + 2, f"column {column!r}: cumulative count goes backwards "
+                                      f"({values[i - 1]:.0f} -> {values[i]:.0f})")
+    return values.astype(np.int64)
+
+
+def read_imu(path: str | Path, R_body_from_sensor: np.ndarray = NAMED_AXES["FRD"]) -> ImuData:
+    """imu.csv -> ImuData in the FRD body frame (v_b = R_body_from_sensor @ v_sensor)."""
+    path = Path(path)
+    c = _read_numeric_csv(path, IMU_COLUMNS, min_rows=2)
+    _require_strictly_increasing(path, c["t"], "t")
+    R = np.asarray(R_body_from_sensor, float)
+    omega_s = np.column_stack([c[k] for k in IMU_GYRO_COLUMNS])
+    f_s = np.column_stack([c[k] for k in IMU_ACCEL_COLUMNS])
+    if np.array_equal(R, np.eye(3)):
+        omega_b, f_b = omega_s, f_s
+    else:
+        omega_b, f_b = omega_s @ R.T, f_s @ R.T
+    return ImuData(t_s=c["t"], omega_b_rad_per_s=np.ascontiguousarray(omega_b),
+                   f_b_m_per_s2=np.ascontiguousarray(f_b))
+
+
+def read_odometer(path: str | Path) -> OdometerData:
+    path = Path(path)
+    c = _read_numeric_csv(path, ODOMETER_COLUMNS, ODOMETER_OPTIONAL_COLUMNS, min_rows=2)
+    _require_strictly_increasing(path, c["t"], "t")
+    count = _require_counts(path, c["count"], "count")
+    count2 = _require_counts(path, c["count2"], "count2") if "count2" in c else None
+    return OdometerData(t_s=c["t"], count=count, count2=count2)
+
+
+def read_gnss(path: str | Path) -> tuple[GnssFix, ...]:
+    """gnss.csv -> fixes, in file order. Names must be unique and include entry and exit."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, None, "file is missing" if not path.exists() else "not a regular file")
+    names = _read_header(path)
+    _check_header(path, names, GNSS_COLUMNS, GNSS_OPTIONAL_COLUMNS)
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            rows = list(csv.reader(fh))[1:]
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise InputError(path, None, f"cannot parse CSV: {exc}") from None
+    fixes: list[GnssFix] = []
+    first_line: dict[str, int] = {}
+    for i, row in enumerate(rows):
+        line = i + 2
+        if len(row) != len(names):
+            raise InputError(path, line, f"expected {len(names)} fields, saw {len(row)}")
+        cell = {k: v.strip() for k, v in zip(names, row)}
+        name = cell["name"]
+        if not name:
+            raise InputError(path, line, "column 'name' is empty")
+        if name in first_line:
+            raise InputError(path, line, f"duplicate name {name!r} (first on line {first_line[name]})")
+        first_line[name] = line
+
+        def num(key: str, optional: bool = False) -> float | None:
+            s = cell[key]
+            if optional and s == "":
+                return None
+            try:
+                v = float(s)
+            except ValueError:
+                raise InputError(path, line, f"column {key!r}: non-numeric value {s!r}") from None
+            if not math.isfinite(v):
+                raise InputError(path, line, f"column {key!r}: value is {'empty or NaN' if v != v else 'not finite'}")
+            return v
+
+        lat, lon, h = num("lat"), num("lon"), num("h")
+        if not -90.0 <= lat <= 90.0:
+            raise InputError(path, line, f"column 'lat': {lat!r} is outside [-90, 90]")
+        if not -180.0 <= lon <= 180.0:
+            raise InputError(path, line, f"column 'lon': {lon!r} is outside [-180, 180]")
+        sig = []
+        for key in ("sigma_e", "sigma_n", "sigma_u"):
+            v = num(key)
+            if not v > 0:
+                raise InputError(path, line, f"column {key!r}: sigma must be positive, got {v!r}")
+            sig.append(v)
+        t = num("t", optional=True) if "t" in cell else None
+        chainage = num("chainage", optional=True) if "chainage" in cell else None
+        fixes.append(GnssFix(name=name, lat_deg=lat, lon_deg=lon, h_m=h, sigma_enu_m=np.array(sig),
+                             t_s=t, chainage_m=chainage))
+    for required in GNSS_REQUIRED_NAMES:
+        if required not in first_line:
+            raise InputError(path, None, f"needs a row named {required!r} "
+                                         f"(required: {', '.join(GNSS_REQUIRED_NAMES)})")
+    return tuple(fixes)
+
+
+def read_markers(path: str | Path) -> Markers:
+    path = Path(path)
+    c = _read_numeric_csv(path, MARKER_COLUMNS)
+    _require_strictly_increasing(path, c["t"], "t")
+    return Markers(t_s=c["t"], chainage_m=c["chainage"])
+
+
+def read_truth(path: str | Path) -> TruthCentreline:
+    path = Path(path)
+    c = _read_numeric_csv(path, TRUTH_COLUMNS)
+    _require_strictly_increasing(path, c["chainage"], "chainage")
+    _require_range(path, c["lat"], "lat", -90.0, 90.0)
+    _require_range(path, c["lon"], "lon", -180.0, 180.0)
+    return TruthCentreline(chainage_m=c["chainage"], lat_deg=c["lat"], lon_deg=c["lon"], h_m=c["h"])
+
+
+def read_truth_trajectory(path: str | Path) -> TruthTrajectory:
+    path = Path(path)
+    c = _read_numeric_csv(path, TRUTH_TRAJECTORY_COLUMNS)
+    _require_strictly_increasing(path, c["t"], "t")
+    _require_range(path, c["lat"], "lat", -90.0, 90.0)
+    _require_range(path, c["lon"], "lon", -180.0, 180.0)
+    return TruthTrajectory(
+        t_s=c["t"], lat_deg=c["lat"], lon_deg=c["lon"], h_m=c["h"],
+        v_ned_m_per_s=np.column_stack([c["vn"], c["ve"], c["vd"]]),
+        rph_rad=np.column_stack([c["roll"], c["pitch"], c["heading"]]) * units.DEG_TO_RAD,
+    )
+
+
+def load_run(directory: str | Path) -> Run:
+    """Load and validate a run directory (see the module docstring)."""
+    d = Path(directory)
+    if not d.is_dir():
+        raise InputError(d, None, "run directory does not exist" if not d.exists() else "not a directory")
+    config = load_run_config(d / RUN_YAML)
+    imu = read_imu(d / IMU_CSV, config.imu.R_body_from_sensor)
+    odometer = read_odometer(d / ODOMETER_CSV)
+    gnss = read_gnss(d / GNSS_CSV)
+    markers = read_markers(d / MARKERS_CSV) if (d / MARKERS_CSV).exists() else None
+    truth = read_truth(d / TRUTH_CSV) if (d / TRUTH_CSV).exists() else None
+    traj = (read_truth_trajectory(d / TRUTH_TRAJECTORY_CSV)
+            if (d / TRUTH_TRAJECTORY_CSV).exists() else None)
+    sim_truth = (parse_sim_truth(_read_text(d / SIM_TRUTH_YAML), d / SIM_TRUTH_YAML)
+                 if (d / SIM_TRUTH_YAML).exists() else None)
+    return Run(config=config, imu=imu, odometer=odometer, gnss=gnss, markers=markers, truth=truth,
+               truth_trajectory=traj, sim_truth=sim_truth, directory=d)
+
+
+# =================================================================================
+# Writing
+# =================================================================================
+def _write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
+    pd.DataFrame(columns).to_csv(path, index=False, lineterminator="\n")
+
+
+def _write_run_yaml(run: Run, d: Path) -> None:
+    (d / RUN_YAML).write_text(run_config_to_yaml(run.config), encoding="utf-8")
+
+
+def _write_imu(run: Run, d: Path) -> None:
+    R = np.asarray(run.config.imu.R_body_from_sensor, float)
+    omega = np.asarray(run.imu.omega_b_rad_per_s, float)
+    f = np.asarray(run.imu.f_b_m_per_s2, float)
+    if not np.array_equal(R, np.eye(3)):  # back to the sensor axes that run.yaml declares
+        omega, f = omega @ R, f @ R
+    cols = {"t": np.asarray(run.imu.t_s, float)}
+    cols.update({k: omega[:, i] for i, k in enumerate(IMU_GYRO_COLUMNS)})
+    cols.update({k: f[:, i] for i, k in enumerate(IMU_ACCEL_COLUMNS)})
+    _write_csv(d / IMU_CSV, cols)
+
+
+def _write_odometer(run: Run, d: Path) -> None:
+    cols = {"t": np.asarray(run.odometer.t_s, float), "count": np.asarray(run.odometer.count, np.int64)}
+    if run.odometer.count2 is not None:
+        cols["count2"] = np.asarray(run.odometer.count2, np.int64)
+    _write_csv(d / ODOMETER_CSV, cols)
+
+
+def _write_gnss(run: Run, d: Path) -> None:
+    header = list(GNSS_COLUMNS)
+    with_t = any(f.t_s is not None for f in run.gnss)
+    with_chainage = any(f.chainage_m is not None for f in run.gnss)
+    header += (["t"] if with_t else []) + (["chainage"] if with_chainage else [])
+    with open(d / GNSS_CSV, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(header)
+        for f in run.gnss:
+            s = np.asarray(f.sigma_enu_m, float)
+            row = [f.name, repr(float(f.lat_deg)), repr(float(f.lon_deg)), repr(float(f.h_m)),
+                   repr(float(s[0])), repr(float(s[1])), repr(float(s[2]))]
+            if with_t:
+                row.append("" if f.t_s is None else repr(float(f.t_s)))
+            if with_chainage:
+                row.append("" if f.chainage_m is None else repr(float(f.chainage_m)))
+            w.writerow(row)
+
+
+def _write_markers(run: Run, d: Path) -> None:
+    _write_csv(d / MARKERS_CSV, {"t": run.markers.t_s, "chainage": run.markers.chainage_m})
+
+
+def _write_truth(run: Run, d: Path) -> None:
+    t = run.truth
+    _write_csv(d / TRUTH_CSV, {"chainage": t.chainage_m, "lat": t.lat_deg, "lon": t.lon_deg, "h": t.h_m})
+
+
+def _write_truth_trajectory(run: Run, d: Path) -> None:
+    tr = run.truth_trajectory
+    v = np.asarray(tr.v_ned_m_per_s, float)
+    rph = np.asarray(tr.rph_rad, float) / units.DEG_TO_RAD
+    _write_csv(d / TRUTH_TRAJECTORY_CSV, {
+        "t": tr.t_s, "lat": tr.lat_deg, "lon": tr.lon_deg, "h": tr.h_m,
+        "vn": v[:, 0], "ve": v[:, 1], "vd": v[:, 2],
+        "roll": rph[:, 0], "pitch": rph[:, 1], "heading": rph[:, 2]})
+
+
+def _write_sim_truth(run: Run, d: Path) -> None:
+    (d / SIM_TRUTH_YAML).write_text(sim_truth_to_yaml(run.sim_truth), encoding="utf-8")
+
+
+def write_run(run: Run, directory: str | Path, *, overwrite: bool = False) -> Path:
+    """Write ``run`` as a run directory, atomically. Returns the directory's path.
+
+    An existing ``directory`` is a FileExistsError unless ``overwrite``; then it is
+    replaced as a whole (never merged). ``imu.csv`` is written in the sensor axes
+    of ``run.config.imu`` (see the module docstring)."""
+    target = Path(directory)
+    with atomic_directory(target, overwrite=overwrite) as tmp:
+        _write_run_yaml(run, tmp)
+        _write_imu(run, tmp)
+        _write_odometer(run, tmp)
+        _write_gnss(run, tmp)
+        if run.markers is not None:
+            _write_markers(run, tmp)
+        if run.truth is not None:
+            _write_truth(run, tmp)
+        if run.truth_trajectory is not None:
+            _write_truth_trajectory(run, tmp)
+        if run.sim_truth is not None:
+            _write_sim_truth(run, tmp)
+    return target
+
+
+# --- atomic helpers -------------------------------------------------------------------
+def atomic_write_text(path: str | Path, text: str, encoding: str = "utf-8") -> Path:
+    """Write ``text`` to ``path`` via a temporary file in the same directory and a rename:
+    readers see the old file or the new one, never a partial one."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding=encoding, newline="") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _refuse_existing(path: Path) -> None:
+    raise FileExistsError(f"{path} already exists; pass overwrite=True to replace it "
+                          f"(or choose another output directory)")
+
+
+@contextlib.contextmanager
+def atomic_directory(path: str | Path, overwrite: bool = True) -> Iterator[Path]:
+    """Yield a fresh temporary directory beside ``path``; when the with-block ends
+    without an exception, rename it to ``path`` (replacing an existing directory if
+    ``overwrite``, else FileExistsError). On an exception the temporary directory is
+    removed and ``path`` is left as it was."""
+    path = Path(path)
+    if os.path.lexists(path) and not overwrite:
+        _refuse_existing(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    try:
+        if os.path.lexists(path):
+            if not overwrite:
+                _refuse_existing(path)
+            if not path.is_dir() or path.is_symlink():
+                raise FileExistsError(f"{path} exists and is not a directory; not replacing it")
+            old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=path.parent))
+            os.rename(path, old / "d")  # move aside (same filesystem, atomic)
+            try:
+                os.rename(tmp, path)
+            except BaseException:
+                os.rename(old / "d", path)  # put the old one back
+                shutil.rmtree(old, ignore_errors=True)
+                raise
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.rename(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
