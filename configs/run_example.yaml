@@ -1,0 +1,93 @@
+# run.yaml — the metadata file of a graphmap run directory (one survey pass).
+#
+# The run directory holds, beside this file:
+#   imu.csv       t [s], wx wy wz [rad/s], fx fy fz [m/s^2]   (axes: see imu.axes)
+#   odometer.csv  t [s], count (cumulative pulses, integer) [, count2]
+#   gnss.csv      name, lat lon [deg], h [m ellipsoidal], sigma_e sigma_n sigma_u [m] [, t [s]] [, chainage [m]]
+#                 rows named "entry" and "exit" are required; names must be unique
+#   markers.csv   optional: t [s], chainage [m]
+#   truth.csv     optional: chainage [m], lat lon [deg], h [m]
+#   truth_trajectory.csv, sim_truth.yaml   optional, written by the simulator
+#
+# Rules: key names carry their units and are converted to SI/radians once, on load
+# (graphmap.io.parse_run_config). Unknown keys are an error (typos must not pass
+# silently). A missing optional key takes the default written next to it here; the
+# defaults live in graphmap/io.py as DEFAULT_* constants. Every error names this
+# file and the line of the offending key. Numbers may be written 1e-3 or 1.0e-3.
+#
+# This example is the reference experiment of the thesis (Chapter 6): a 30 m
+# W-shaped pipe in Ningbo, a DuctRunner probe with a Microstrain 3DM-GX3-45 IMU.
+
+# REQUIRED. The file format and its version; must be exactly this string.
+format: graphmap-run/1
+
+# REQUIRED. A free-text name for the run (used in reports and plots).
+name: thesis-w-pipe-a-to-b
+
+# REQUIRED (the block; every key in it is optional). The IMU: axes and noise model.
+imu:
+  # Axes of the vectors in imu.csv. graphmap's body frame b is FRD: x forward
+  # along the pipe, y right, z down. Values are rotated on load,
+  # v_b = R_body_from_sensor @ v_sensor.
+  #   FRD  — imu.csv is already in the body frame (R = identity).       Default: FRD
+  #   FLU  — x forward, y left, z up (R = diag(1, -1, -1)).
+  #   a 3x3 matrix R_body_from_sensor, row by row, e.g.
+  #        axes: [[1, 0, 0], [0, -1, 0], [0, 0, -1]]
+  #        It must be a proper rotation: orthonormal, determinant +1 (tolerance 1e-6).
+  axes: FRD
+  # Gyro angle random walk (white-noise density) [deg/s/sqrt(Hz)], >= 0.
+  # Default 0.03 (3DM-GX3-45). Stored as rad/s/sqrt(Hz).
+  gyro_noise_deg_per_s_rthz: 0.03
+  # Gyro in-run bias instability [deg/h], >= 0: the stationary sigma of a first-order
+  # Gauss-Markov bias. Default 18 (3DM-GX3-45). Stored as rad/s.
+  gyro_bias_instability_deg_per_h: 18
+  # Accelerometer velocity random walk (white-noise density) [m/s^2/sqrt(Hz)], >= 0.
+  # Default 0.0008 (3DM-GX3-45).
+  accel_noise_m_per_s2_rthz: 0.0008
+  # Accelerometer bias instability [m/s^2], >= 0 (0.04 mg). Default 0.0004.
+  accel_bias_instability_m_per_s2: 0.0004
+  # Correlation time of both Gauss-Markov biases [s], > 0. Default 100.
+  bias_correlation_time_s: 100
+
+# REQUIRED. The wheel odometer.
+odometer:
+  # REQUIRED. Distance per pulse [m], > 0 (nominal, from the manual).
+  metres_per_pulse: 0.04313
+  # White noise of the odometer velocity [m/s], >= 0. Default 0.021.
+  velocity_noise_m_per_s: 0.021
+  # Known scale-factor error k, > -1, in: measured distance = (1 + k) * true distance.
+  # The estimators correct it and estimate a residual on top. Default 0.0.
+  # (The thesis' baseline calibration read 1.013 m per true metre: k = 0.013.)
+  scale_error: 0.0
+  # Lever arm IMU -> wheel contact point, body frame FRD [m], three numbers.
+  # Default [0, 0, 0].
+  lever_arm_b_m: [0.25, 0.05, 0.03]
+
+# Optional block. GNSS at the pipe ends.
+gnss:
+  # Lever arm IMU -> the point whose position gnss.csv gives (antenna or pipe end),
+  # body frame FRD [m], three numbers. Default [0, 0, 0].
+  lever_arm_b_m: [0.0, 0.0, 0.0]
+
+# Optional block. Output options.
+output:
+  # Projected CRS for easting/northing outputs besides local ENU, as pyproj accepts it
+  # ("EPSG:32651" = UTM zone 51N; a bare integer 32651 means EPSG:32651). It must be
+  # a projected CRS. Default: null (local ENU and lat/lon only).
+  crs: EPSG:32651
+
+# Optional block. Origin of the local ENU navigation frame n. When absent (default:
+# null) the origin is the entry fix of gnss.csv. All three keys are required here.
+site:
+  origin_lat_deg: 29.8030475   # WGS84 latitude [deg], in [-90, 90]
+  origin_lon_deg: 121.5567167  # WGS84 longitude [deg], in [-180, 180]
+  origin_h_m: 35.05            # ellipsoidal height [m]
+
+# Optional. Windows [t0, t1] [s, on the run's clock] in which the probe stood still
+# (zero-velocity factors); each needs t1 > t0. Default: null — detected from the IMU.
+# An empty list [] means "no still periods".
+stationary_s: [[0, 30], [130, 160]]
+
+# Optional. Length of the straight pipe sections [m], > 0, when known (6 m pipes in
+# the thesis experiment). Default: null (unknown).
+pipe_section_m: 6
