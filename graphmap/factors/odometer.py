@@ -1,0 +1,244 @@
+"""Odometer factors: the wheel's distance increment and the non-holonomic constraint.
+
+Model
+-----
+The wheel contact point sits at ``lever_b`` (IMU -> wheel, body FRD). Its
+velocity relative to the Earth-fixed frame ``n``, resolved in the body, is
+``v_w_b = R_nb^T v_n + omega_nb_b x lever_b``. The odometer counts pulses for
+the wheel's motion along the odometer axis ``x_o = R_bo e_x`` with
+``R_bo = Rz(mount_heading) Ry(mount_pitch)`` (``graphmap.geodesy.R_bo_from_mount``);
+the other two odometer axes ``y_o, z_o`` see no motion (non-holonomic constraint).
+
+Between keyframes i and j the body-frame wheel displacement
+``w = integral of v_w_b dtau`` follows from the state at i and the IMU samples
+in between (preintegration with the accelerometer bias estimate ``b_a_hat``)::
+
+    w = A R_i^T v_i + B R_i^T g_n + c + c_H_ba (b_a - b_a_hat)
+
+    A = int dR(tau)^T dtau          B = int dR(tau)^T tau dtau
+    c = int dR(tau)^T dv(tau) dtau + (int omega_nb_b dtau) x lever_b
+    dR, dv: rotation and velocity increments preintegrated from i.
+
+The gyro-bias sensitivity of ``A, B, c`` is neglected (an 18 deg/h bias tilts a
+1 s increment by 1e-4 rad: a second-order effect on the distance), as are
+Coriolis (2 omega_ie x v ~ 4e-5 m/s^2) and the change of gravity across the pipe.
+
+Factors (calibration variable ``cal = [k, mount_pitch, mount_heading]``)::
+
+    distance:       e = (1 + k) x_o(cal)^T w - z          z = pulses * metres_per_pulse
+    non-holonomic:  e = [y_o(cal)^T w, z_o(cal)^T w]      (sideways, vertical displacement)
+
+Keys of both: pose X_i (Pose3), velocity V_i (Vector3), bias B_i
+(imuBias.ConstantBias, [accelerometer, gyro]), calibration (Vector3).
+Tangent orders follow GTSAM: Pose3 [rotation, translation] with a right
+perturbation ``R -> R Exp(dtheta)``, ``p -> p + R dt``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from graphmap.factors._so3 import exp_so3, skew
+
+_E_X = np.array([1.0, 0.0, 0.0])
+
+
+@dataclass(frozen=True)
+class WheelPreintegration:
+    """Preintegrated wheel displacement between two keyframes (see module docstring)."""
+
+    dt_s: float
+    A: np.ndarray  # (3, 3)
+    B: np.ndarray  # (3, 3)
+    c: np.ndarray  # (3,)
+    c_H_ba: np.ndarray  # (3, 3)
+    accel_bias_hat_m_per_s2: np.ndarray  # (3,)
+
+
+@dataclass(frozen=True)
+class DeltaTrack:
+    """Per-sample preintegrated increments from the start of each interval, batched over
+    K intervals of up to n samples (row 0 = the keyframe itself; padded rows repeat the end).
+
+    ``R_i dR``, ``v_i + g tau + R_i dv``, ``p_i + v_i tau + g tau^2 / 2 + R_i dp`` give the
+    state at ``tau`` after keyframe i (no Coriolis), as ``PreintegratedImuMeasurements.predict``."""
+
+    tau_s: np.ndarray  # (K, n + 1)
+    dR: np.ndarray  # (K, n + 1, 3, 3)
+    dv: np.ndarray  # (K, n + 1, 3)
+    dp: np.ndarray  # (K, n + 1, 3)
+
+
+def preintegrate_wheel(omega_nb_b_rad_per_s: np.ndarray, f_b_m_per_s2: np.ndarray, dt_s: np.ndarray,
+                       lever_b_m: np.ndarray, accel_bias_hat_m_per_s2: np.ndarray,
+                       keep_track: bool = False) -> tuple[list[WheelPreintegration], DeltaTrack | None]:
+    """Preintegrate K intervals at once.
+
+    omega_nb_b_rad_per_s, f_b_m_per_s2: (K, n, 3) bias-corrected angular rate relative to
+    ``n`` (gyro minus gyro bias minus Earth rate in the body) and raw specific force;
+    sample m is held over dt_s[:, m] (K, n; zero pads shorter intervals).
+    accel_bias_hat_m_per_s2: (K, 3), subtracted from the specific force.
+    Integrals of the track use the trapezoid rule (exact for the piecewise-linear dv).
+    """
+    omega = np.asarray(omega_nb_b_rad_per_s, float)
+    f = np.asarray(f_b_m_per_s2, float) - np.asarray(accel_bias_hat_m_per_s2, float)[:, None, :]
+    dt = np.asarray(dt_s, float)
+    K, n, _ = omega.shape
+    dR = np.broadcast_to(np.eye(3), (K, 3, 3)).copy()
+    dv = np.zeros((K, 3))
+    dp = np.zeros((K, 3))
+    dv_H_ba = np.zeros((K, 3, 3))
+    A = np.zeros((K, 3, 3))
+    B = np.zeros((K, 3, 3))
+    c = np.zeros((K, 3))
+    c_H_ba = np.zeros((K, 3, 3))
+    theta = np.zeros((K, 3))
+    tau = np.zeros(K)
+    if keep_track:
+        tr_tau = np.zeros((K, n + 1))
+        tr_R = np.zeros((K, n + 1, 3, 3))
+        tr_v = np.zeros((K, n + 1, 3))
+        tr_p = np.zeros((K, n + 1, 3))
+        tr_R[:, 0] = dR
+    for m in range(n):
+        h = dt[:, m]
+        h1 = h[:, None]
+        h2 = h[:, None, None]
+        dRt0 = np.swapaxes(dR, 1, 2)
+        a_n = np.einsum("kij,kj->ki", dR, f[:, m])
+        dv1 = dv + a_n * h1
+        dp = dp + dv * h1 + 0.5 * a_n * h1 * h1
+        dv_H_ba1 = dv_H_ba - dR * h2
+        dR1 = dR @ exp_so3(omega[:, m] * h1)
+        dRt1 = np.swapaxes(dR1, 1, 2)
+        A += 0.5 * (dRt0 + dRt1) * h2
+        B += 0.5 * (dRt0 * tau[:, None, None] + dRt1 * (tau + h)[:, None, None]) * h2
+        c += 0.5 * (np.einsum("kij,kj->ki", dRt0, dv) + np.einsum("kij,kj->ki", dRt1, dv1)) * h1
+        c_H_ba += 0.5 * (dRt0 @ dv_H_ba + dRt1 @ dv_H_ba1) * h2
+        theta += omega[:, m] * h1
+        dR, dv, dv_H_ba = dR1, dv1, dv_H_ba1
+        tau = tau + h
+        if keep_track:
+            tr_tau[:, m + 1] = tau
+            tr_R[:, m + 1] = dR
+            tr_v[:, m + 1] = dv
+            tr_p[:, m + 1] = dp
+    c = c + np.cross(theta, np.asarray(lever_b_m, float))
+    ba = np.asarray(accel_bias_hat_m_per_s2, float)
+    pre = [WheelPreintegration(float(tau[k]), A[k], B[k], c[k], c_H_ba[k], ba[k].copy()) for k in range(K)]
+    track = DeltaTrack(tr_tau, tr_R, tr_v, tr_p) if keep_track else None
+    return pre, track
+
+
+# --- the wheel displacement ---------------------------------------------------------
+def wheel_displacement(R_nb: np.ndarray, v_n: np.ndarray, b_a: np.ndarray, pre: WheelPreintegration,
+                       g_n: np.ndarray):
+    """w (3,) and its Jacobians w_H_rot (3x3, body-frame rotation perturbation),
+    w_H_v (3x3), w_H_ba (3x3)."""
+    v_b = R_nb.T @ v_n
+    g_b = R_nb.T @ g_n
+    w = pre.A @ v_b + pre.B @ g_b + pre.c + pre.c_H_ba @ (b_a - pre.accel_bias_hat_m_per_s2)
+    w_H_rot = pre.A @ skew(v_b) + pre.B @ skew(g_b)
+    w_H_v = pre.A @ R_nb.T
+    return w, w_H_rot, w_H_v, pre.c_H_ba
+
+
+def odometer_axes_b(mount_pitch_rad: float, mount_heading_rad: float):
+    """Odometer axes x_o, y_o, z_o in the body and their derivatives w.r.t. pitch and heading."""
+    sp, cp = np.sin(mount_pitch_rad), np.cos(mount_pitch_rad)
+    sh, ch = np.sin(mount_heading_rad), np.cos(mount_heading_rad)
+    x_o = np.array([ch * cp, sh * cp, -sp])
+    y_o = np.array([-sh, ch, 0.0])
+    z_o = np.array([ch * sp, sh * sp, cp])
+    x_o_H_p = np.array([-ch * sp, -sh * sp, -cp])
+    x_o_H_h = np.array([-sh * cp, ch * cp, 0.0])
+    y_o_H_p = np.zeros(3)
+    y_o_H_h = np.array([-ch, -sh, 0.0])
+    z_o_H_p = np.array([ch * cp, sh * cp, -sp])
+    z_o_H_h = np.array([-sh * sp, ch * sp, 0.0])
+    return (x_o, y_o, z_o), (x_o_H_p, y_o_H_p, z_o_H_p), (x_o_H_h, y_o_H_h, z_o_H_h)
+
+
+# --- distance-increment factor --------------------------------------------------------
+def distance_error_and_jacobians(R_nb: np.ndarray, v_n: np.ndarray, b_a: np.ndarray, cal: np.ndarray,
+                                 pre: WheelPreintegration, g_n: np.ndarray, z_m: float):
+    """e (1,) = (1 + k) x_o^T w - z, and e_H_pose (1x6), e_H_v (1x3), e_H_bias (1x6), e_H_cal (1x3)."""
+    k, pitch, heading = float(cal[0]), float(cal[1]), float(cal[2])
+    w, w_H_rot, w_H_v, w_H_ba = wheel_displacement(R_nb, v_n, b_a, pre, g_n)
+    (x_o, _, _), (x_o_H_p, _, _), (x_o_H_h, _, _) = odometer_axes_b(pitch, heading)
+    s = 1.0 + k
+    d = float(x_o @ w)
+    e = np.array([s * d - z_m])
+    row = s * x_o
+    e_H_pose = np.zeros((1, 6))
+    e_H_pose[0, :3] = row @ w_H_rot
+    e_H_v = (row @ w_H_v)[None, :]
+    e_H_bias = np.zeros((1, 6))
+    e_H_bias[0, :3] = row @ w_H_ba
+    e_H_cal = np.array([[d, s * float(x_o_H_p @ w), s * float(x_o_H_h @ w)]])
+    return e, e_H_pose, e_H_v, e_H_bias, e_H_cal
+
+
+# --- non-holonomic factor ----------------------------------------------------------------
+def nonholonomic_error_and_jacobians(R_nb: np.ndarray, v_n: np.ndarray, b_a: np.ndarray, cal: np.ndarray,
+                                     pre: WheelPreintegration, g_n: np.ndarray):
+    """e (2,) = [y_o^T w, z_o^T w] (the wheel's sideways and vertical displacement, zero
+    in a pipe), and e_H_pose (2x6), e_H_v (2x3), e_H_bias (2x6), e_H_cal (2x3)."""
+    pitch, heading = float(cal[1]), float(cal[2])
+    w, w_H_rot, w_H_v, w_H_ba = wheel_displacement(R_nb, v_n, b_a, pre, g_n)
+    (_, y_o, z_o), (_, y_o_H_p, z_o_H_p), (_, y_o_H_h, z_o_H_h) = odometer_axes_b(pitch, heading)
+    E = np.vstack([y_o, z_o])
+    e = E @ w
+    e_H_pose = np.zeros((2, 6))
+    e_H_pose[:, :3] = E @ w_H_rot
+    e_H_v = E @ w_H_v
+    e_H_bias = np.zeros((2, 6))
+    e_H_bias[:, :3] = E @ w_H_ba
+    e_H_cal = np.column_stack([np.zeros(2), [y_o_H_p @ w, z_o_H_p @ w], [y_o_H_h @ w, z_o_H_h @ w]])
+    return e, e_H_pose, e_H_v, e_H_bias, e_H_cal
+
+
+# --- gtsam wrappers --------------------------------------------------------------------
+def _unpack(values: gtsam.Values, keys):
+    pose = values.atPose3(keys[0])
+    v = values.atVector(keys[1])
+    b_a = values.atConstantBias(keys[2]).accelerometer()
+    cal = values.atVector(keys[3])
+    return pose.rotation().matrix(), v, b_a, cal
+
+
+def distance_factor(pose_key: int, vel_key: int, bias_key: int, cal_key: int, pre: WheelPreintegration,
+                    g_n: np.ndarray, z_m: float, noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
+    """CustomFactor for the distance increment ``z_m`` (pulses x metres per pulse) over ``pre``."""
+    keys = [pose_key, vel_key, bias_key, cal_key]
+    g_n = np.asarray(g_n, float)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H):
+        R, v, b_a, cal = _unpack(values, keys)
+        e, *J = distance_error_and_jacobians(R, v, b_a, cal, pre, g_n, z_m)
+        if H is not None:
+            for i in range(4):
+                H[i] = J[i]
+        return e
+
+    return gtsam.CustomFactor(noise, keys, error)
+
+
+def nonholonomic_factor(pose_key: int, vel_key: int, bias_key: int, cal_key: int, pre: WheelPreintegration,
+                        g_n: np.ndarray, noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
+    """CustomFactor constraining the wheel's sideways/vertical displacement over ``pre`` to zero."""
+    keys = [pose_key, vel_key, bias_key, cal_key]
+    g_n = np.asarray(g_n, float)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H):
+        R, v, b_a, cal = _unpack(values, keys)
+        e, *J = nonholonomic_error_and_jacobians(R, v, b_a, cal, pre, g_n)
+        if H is not None:
+            for i in range(4):
+                H[i] = J[i]
+        return e
+
+    return gtsam.CustomFactor(noise, keys, error)

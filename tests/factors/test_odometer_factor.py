@@ -1,0 +1,179 @@
+"""Odometer distance and non-holonomic factors: analytic Jacobians against central
+differences, the wheel preintegration against closed-form motion, and the gtsam
+wrappers against the pure functions."""
+
+import gtsam
+import numpy as np
+import pytest
+
+from graphmap.factors._so3 import exp_so3
+from graphmap.factors.odometer import (
+    WheelPreintegration,
+    distance_error_and_jacobians,
+    distance_factor,
+    nonholonomic_error_and_jacobians,
+    nonholonomic_factor,
+    preintegrate_wheel,
+)
+
+G_N = np.array([0.0, 0.0, -9.79])
+
+
+def _random_pre(rng) -> WheelPreintegration:
+    return WheelPreintegration(1.0, np.eye(3) + 0.05 * rng.standard_normal((3, 3)),
+                               0.5 * np.eye(3) + 0.02 * rng.standard_normal((3, 3)),
+                               0.1 * rng.standard_normal(3), -0.5 * np.eye(3) + 0.01 * rng.standard_normal((3, 3)),
+                               1e-3 * rng.standard_normal(3))
+
+
+def _state(rng):
+    R = exp_so3(rng.standard_normal(3))
+    p = rng.standard_normal(3)
+    v = 0.5 * rng.standard_normal(3)
+    b_a = 1e-3 * rng.standard_normal(3)
+    cal = np.array([0.013, 0.01, -0.02]) + 0.01 * rng.standard_normal(3)
+    return R, p, v, b_a, cal
+
+
+def _numerical(fun, R, v, b_a, cal, eps=1e-6):
+    """Central differences: rotation R Exp(d), velocity, accelerometer bias, calibration."""
+    cols_pose, cols_v, cols_b, cols_c = [], [], [], []
+    for i in range(3):
+        d = np.zeros(3)
+        d[i] = eps
+        cols_pose.append((fun(R @ exp_so3(d), v, b_a, cal) - fun(R @ exp_so3(-d), v, b_a, cal)) / (2 * eps))
+        cols_v.append((fun(R, v + d, b_a, cal) - fun(R, v - d, b_a, cal)) / (2 * eps))
+        cols_b.append((fun(R, v, b_a + d, cal) - fun(R, v, b_a - d, cal)) / (2 * eps))
+        cols_c.append((fun(R, v, b_a, cal + d) - fun(R, v, b_a, cal - d)) / (2 * eps))
+    m = len(cols_v[0])
+    H_pose = np.hstack([np.column_stack(cols_pose), np.zeros((m, 3))])  # no dependence on position
+    H_bias = np.hstack([np.column_stack(cols_b), np.zeros((m, 3))])
+    return H_pose, np.column_stack(cols_v), H_bias, np.column_stack(cols_c)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_distance_jacobians_match_numerical(seed):
+    rng = np.random.default_rng(seed)
+    pre = _random_pre(rng)
+    R, _, v, b_a, cal = _state(rng)
+    z = 0.3
+
+    def fun(R_, v_, b_, c_):
+        return distance_error_and_jacobians(R_, v_, b_, c_, pre, G_N, z)[0]
+
+    _, *H = distance_error_and_jacobians(R, v, b_a, cal, pre, G_N, z)
+    for analytic, numeric in zip(H, _numerical(fun, R, v, b_a, cal)):
+        np.testing.assert_allclose(analytic, numeric, atol=1e-7, rtol=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_nonholonomic_jacobians_match_numerical(seed):
+    rng = np.random.default_rng(100 + seed)
+    pre = _random_pre(rng)
+    R, _, v, b_a, cal = _state(rng)
+
+    def fun(R_, v_, b_, c_):
+        return nonholonomic_error_and_jacobians(R_, v_, b_, c_, pre, G_N)[0]
+
+    _, *H = nonholonomic_error_and_jacobians(R, v, b_a, cal, pre, G_N)
+    for analytic, numeric in zip(H, _numerical(fun, R, v, b_a, cal)):
+        np.testing.assert_allclose(analytic, numeric, atol=1e-7, rtol=1e-6)
+
+
+def _constant_turn(n=200, dt=0.005):
+    """Closed-form motion in a level plane: constant yaw rate about body z, constant
+    body-frame velocity u_b (so the body sees centripetal specific force), gravity g_n."""
+    w_z = 0.3
+    u_b = np.array([0.4, 0.0, 0.0])
+    omega_b = np.array([0.0, 0.0, w_z])
+    # R_nb(t) = R0 Rz(w t); v_n = R_nb u_b; a_n = R_nb (omega x u_b); f_b = R_bn(a_n - g_n)
+    R0 = exp_so3(np.array([0.0, 0.0, 0.7])) @ np.diag([1.0, -1.0, -1.0])  # FRD body, level
+    t = np.arange(n) * dt
+    f_b = np.array([np.cross(omega_b, u_b) - (R0 @ exp_so3(omega_b * ti)).T @ G_N for ti in t])
+    return R0, u_b, omega_b, f_b, t, dt
+
+
+def test_preintegration_matches_closed_form_wheel_displacement():
+    """The wheel moves at u_b + omega x lever, constant in the body: w = T (u_b + omega x lever).
+    Sample-and-hold integration is first order in dt: the error halves with dt."""
+    lever = np.array([0.25, 0.05, 0.03])
+    errors = []
+    for n, dt in [(200, 0.005), (400, 0.0025)]:
+        R0, u_b, omega_b, f_b, t, dt = _constant_turn(n, dt)
+        pre, _ = preintegrate_wheel(np.tile(omega_b, (1, n, 1)), f_b[None], np.full((1, n), dt), lever,
+                                    np.zeros((1, 3)))
+        pre = pre[0]
+        v0_n = R0 @ u_b
+        w = pre.A @ (R0.T @ v0_n) + pre.B @ (R0.T @ G_N) + pre.c
+        errors.append(np.linalg.norm(w - n * dt * (u_b + np.cross(omega_b, lever))))
+    assert errors[0] < 5e-5  # 0.385 m travelled: 1e-4 relative at 200 Hz in a 17 deg/s turn
+    assert errors[1] == pytest.approx(errors[0] / 2, rel=0.05)
+
+
+def test_delta_track_matches_gtsam_predict():
+    R0, u_b, omega_b, f_b, t, dt = _constant_turn(n=100, dt=0.01)
+    n = len(t)
+    b_a = np.array([1e-3, -2e-3, 5e-4])
+    _, track = preintegrate_wheel(np.tile(omega_b, (1, n, 1)), f_b[None], np.full((1, n), dt), np.zeros(3),
+                                  b_a[None], keep_track=True)
+    params = gtsam.PreintegrationCombinedParams.MakeSharedU(-G_N[2])
+    params.setAccelerometerCovariance(np.eye(3) * 1e-6)
+    params.setGyroscopeCovariance(np.eye(3) * 1e-8)
+    params.setIntegrationCovariance(np.eye(3) * 1e-10)
+    bias = gtsam.imuBias.ConstantBias(b_a, np.zeros(3))
+    pim = gtsam.PreintegratedCombinedMeasurements(params, bias)
+    v0_n = R0 @ u_b
+    p0 = np.array([1.0, 2.0, 3.0])
+    x0 = gtsam.NavState(gtsam.Rot3(R0), p0, v0_n)
+    for m in range(n):
+        pim.integrateMeasurement(f_b[m], omega_b, dt)
+        pred = pim.predict(x0, bias)
+        tau = track.tau_s[0, m + 1]
+        p = p0 + v0_n * tau + 0.5 * G_N * tau**2 + R0 @ track.dp[0, m + 1]
+        v = v0_n + G_N * tau + R0 @ track.dv[0, m + 1]
+        np.testing.assert_allclose(p, pred.position(), atol=1e-9)
+        np.testing.assert_allclose(v, pred.velocity(), atol=1e-9)
+        np.testing.assert_allclose(R0 @ track.dR[0, m + 1], pred.attitude().matrix(), atol=1e-9)
+
+
+def test_accel_bias_jacobian_of_preintegration():
+    R0, u_b, omega_b, f_b, t, dt = _constant_turn(n=100, dt=0.01)
+    n = len(t)
+
+    def c_of(b):
+        pre, _ = preintegrate_wheel(np.tile(omega_b, (1, n, 1)), f_b[None], np.full((1, n), dt), np.zeros(3),
+                                    b[None])
+        return pre[0].c
+
+    b0 = np.zeros(3)
+    pre0, _ = preintegrate_wheel(np.tile(omega_b, (1, n, 1)), f_b[None], np.full((1, n), dt), np.zeros(3),
+                                 b0[None])
+    eps = 1e-4
+    num = np.column_stack([(c_of(b0 + eps * np.eye(3)[i]) - c_of(b0 - eps * np.eye(3)[i])) / (2 * eps)
+                           for i in range(3)])
+    np.testing.assert_allclose(pre0[0].c_H_ba, num, atol=1e-9)
+
+
+def test_custom_factors_linearize_to_the_pure_functions():
+    rng = np.random.default_rng(7)
+    pre = _random_pre(rng)
+    R, p, v, b_a, cal = _state(rng)
+    values = gtsam.Values()
+    values.insert(1, gtsam.Pose3(gtsam.Rot3(R), p))
+    values.insert(2, v)
+    values.insert(3, gtsam.imuBias.ConstantBias(b_a, np.zeros(3)))
+    values.insert(4, cal)
+    unit1 = gtsam.noiseModel.Unit.Create(1)
+    unit2 = gtsam.noiseModel.Unit.Create(2)
+    for factor, fun in [
+        (distance_factor(1, 2, 3, 4, pre, G_N, 0.3, unit1),
+         lambda: distance_error_and_jacobians(R, v, b_a, cal, pre, G_N, 0.3)),
+        (nonholonomic_factor(1, 2, 3, 4, pre, G_N, unit2),
+         lambda: nonholonomic_error_and_jacobians(R, v, b_a, cal, pre, G_N)),
+    ]:
+        e, *H = fun()
+        lin = factor.linearize(values)
+        A, b = lin.jacobian()
+        np.testing.assert_allclose(A, np.hstack(H), atol=1e-12)
+        np.testing.assert_allclose(b, -e, atol=1e-12)
+        assert factor.error(values) == pytest.approx(0.5 * float(e @ e))
