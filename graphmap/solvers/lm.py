@@ -1,0 +1,111 @@
+"""Levenberg-Marquardt over a ``gtsam.NonlinearFactorGraph``, driven from Python.
+
+Each iteration: ``graph.linearize(values)`` (the Values object passed is a Python
+object, so CustomFactor callbacks receive it by reference, not as a copy), then
+trials ``(J^T J + lambda I) delta = -J^T r`` solved by multifrontal elimination with
+a COLAMD ordering computed once, the damping added as one ``JacobianFactor`` per
+variable (``sqrt(lambda) I``), ``values.retract(delta)`` and ``graph.error``.
+A trial that lowers the error is accepted and lambda shrinks; otherwise lambda
+grows and the same linearisation is re-solved. Lambda is kept in
+[lambda_min, lambda_max] (gtsam's own LM lets it decay to 1e-12 and then retries
+wastefully).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class LMSettings:
+    max_iterations: int = 50  # linearisations
+    lambda_initial: float = 1e-4
+    lambda_factor: float = 10.0  # lambda multiplied on a rejected trial, divided on an accepted one
+    lambda_min: float = 1e-8
+    lambda_max: float = 1e8  # giving up: no trial lowers the error
+    relative_error_tol: float = 1e-6  # stop when (e_old - e_new) / e_old falls below
+    absolute_error_tol: float = 1e-6  # stop when e_old - e_new falls below
+    error_tol: float = 0.0  # stop when the error falls below
+
+
+@dataclass(frozen=True)
+class LMResult:
+    values: gtsam.Values
+    iterations: int  # accepted steps
+    linearizations: int
+    initial_error: float
+    final_error: float
+    final_lambda: float
+    converged: bool  # a tolerance was met (not the iteration limit nor lambda_max)
+    error_history: tuple[float, ...]
+
+
+def _damping_graph(dims: dict[int, int], lam: float) -> gtsam.GaussianFactorGraph:
+    g = gtsam.GaussianFactorGraph()
+    s = math.sqrt(lam)
+    models = {}
+    for key, d in dims.items():
+        if d not in models:
+            models[d] = gtsam.noiseModel.Unit.Create(d)
+        g.push_back(gtsam.JacobianFactor(key, s * np.eye(d), np.zeros(d), models[d]))
+    return g
+
+
+def optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, settings: LMSettings | None = None,
+             ordering: gtsam.Ordering | None = None) -> LMResult:
+    """Minimise ``graph.error`` from ``initial``. Returns the best values found."""
+    s = settings or LMSettings()
+    values = gtsam.Values(initial)
+    zero = values.zeroVectors()
+    dims = {int(k): int(zero.at(k).shape[0]) for k in values.keys()}
+    error = graph.error(values)
+    initial_error = error
+    history = [error]
+    lam = s.lambda_initial
+    iterations = linearizations = 0
+    converged = False
+    while linearizations < s.max_iterations:
+        lin = graph.linearize(values)
+        linearizations += 1
+        if ordering is None:
+            ordering = gtsam.Ordering.Colamd(gtsam.VariableIndex(lin))
+        accepted = False
+        while lam <= s.lambda_max:
+            damped = gtsam.GaussianFactorGraph()
+            damped.push_back(lin)
+            damped.push_back(_damping_graph(dims, lam))
+            try:
+                delta = damped.optimize(ordering)
+            except RuntimeError as exc:  # IndeterminantLinearSystem: damp harder
+                log.debug("lambda %.1e: linear solve failed (%s)", lam, exc)
+                lam *= s.lambda_factor
+                continue
+            trial = values.retract(delta)
+            new_error = graph.error(trial)
+            if np.isfinite(new_error) and new_error < error:
+                accepted = True
+                break
+            lam *= s.lambda_factor
+        if not accepted:
+            log.info("LM: no step lowers the error at lambda %.1e; stopping", lam)
+            break
+        decrease = error - new_error
+        values, error_old, error = trial, error, new_error
+        iterations += 1
+        history.append(error)
+        lam = max(lam / s.lambda_factor, s.lambda_min)
+        log.debug("LM iteration %d: error %.6g (lambda %.1e)", iterations, error, lam)
+        if (error <= s.error_tol or decrease < s.absolute_error_tol
+                or decrease < s.relative_error_tol * error_old):
+            converged = True
+            break
+    log.info("LM: %d iterations, %d linearisations, error %.6g -> %.6g", iterations, linearizations,
+             initial_error, error)
+    return LMResult(values, iterations, linearizations, initial_error, error, lam, converged, tuple(history))

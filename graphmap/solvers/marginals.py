@@ -1,0 +1,31 @@
+"""Marginal covariances at a solution.
+
+Pose3 marginals are in the body frame (right perturbation, tangent [rot, trans]):
+the translation block is rotated to ``n`` with ``R_nb Sigma_tt R_nb^T``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PositionMarginals:
+    cov_p_n_m2: np.ndarray  # (K, 3, 3) covariance of each pose's position in n
+    cov_other: dict[int, np.ndarray]  # key -> marginal covariance of the extra keys asked for
+
+
+def position_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, pose_keys,
+                       other_keys=()) -> PositionMarginals:
+    """Marginal position covariances (in n) of ``pose_keys`` and full marginals of ``other_keys``,
+    from the graph linearised at ``values`` (robust factors with their final weights)."""
+    lin = graph.linearize(values)
+    marg = gtsam.Marginals(lin, values)
+    cov = np.empty((len(pose_keys), 3, 3))
+    for i, key in enumerate(pose_keys):
+        R = values.atPose3(key).rotation().matrix()
+        cov[i] = R @ marg.marginalCovariance(key)[3:, 3:] @ R.T
+    return PositionMarginals(cov, {k: marg.marginalCovariance(k) for k in other_keys})
