@@ -192,8 +192,10 @@ class _Yaml:
             raise self.error(node, f"invalid value: {exc}") from None
 
     def mapping(self, node: yaml.Node | None, what: str, allowed: Sequence[str],
-                required: Sequence[str] = ()) -> dict[str, tuple[yaml.Node, yaml.Node]]:
-        """{key: (key_node, value_node)}; unknown, duplicate and missing keys are errors."""
+                required: Sequence[str] = (), owner: yaml.Node | None = None
+                ) -> dict[str, tuple[yaml.Node, yaml.Node]]:
+        """{key: (key_node, value_node)}; unknown, duplicate and missing keys are errors.
+        A missing key is reported on the line of ``owner`` (the key naming this mapping)."""
         if not isinstance(node, yaml.MappingNode):
             raise self.error(node, f"{what} must be a mapping of keys to values")
         out: dict[str, tuple[yaml.Node, yaml.Node]] = {}
@@ -208,7 +210,7 @@ class _Yaml:
             out[key] = (key_node, value_node)
         for key in required:
             if key not in out:
-                raise self.error(node, f"{what}: missing required key {key!r}")
+                raise self.error(owner or node, f"{what}: missing required key {key!r}")
         return out
 
     def is_null(self, node: yaml.Node) -> bool:
@@ -287,18 +289,18 @@ def parse_run_config(text: str, path: str | Path = RUN_YAML) -> RunConfig:
         raise y.error(fmt_node, f"format must be {RUN_FORMAT!r}, got {fmt!r}")
     name = y.string(top["name"][1], "name")
 
-    imu = _parse_imu(y, top["imu"][1])
-    odometer = _parse_odometer(y, top["odometer"][1])
+    imu = _parse_imu(y, top["imu"][1], top["imu"][0])
+    odometer = _parse_odometer(y, top["odometer"][1], top["odometer"][0])
 
     gnss_lever = np.array(DEFAULT_GNSS_LEVER_ARM_B_M, float)
     if "gnss" in top and not y.is_null(top["gnss"][1]):
-        g = y.mapping(top["gnss"][1], "gnss", GNSS_KEYS)
+        g = y.mapping(top["gnss"][1], "gnss", GNSS_KEYS, owner=top["gnss"][0])
         if "lever_arm_b_m" in g:
             gnss_lever = y.vector3(g["lever_arm_b_m"][1], "gnss.lever_arm_b_m")
 
     crs = DEFAULT_OUTPUT_CRS
     if "output" in top and not y.is_null(top["output"][1]):
-        o = y.mapping(top["output"][1], "output", OUTPUT_KEYS)
+        o = y.mapping(top["output"][1], "output", OUTPUT_KEYS, owner=top["output"][0])
         if "crs" in o and not y.is_null(o["crs"][1]):
             crs_node = o["crs"][1]
             v = y.value(crs_node) if isinstance(crs_node, yaml.ScalarNode) else None
@@ -314,7 +316,7 @@ def parse_run_config(text: str, path: str | Path = RUN_YAML) -> RunConfig:
 
     site = DEFAULT_SITE
     if "site" in top and not y.is_null(top["site"][1]):
-        s = y.mapping(top["site"][1], "site", SITE_KEYS, SITE_KEYS)
+        s = y.mapping(top["site"][1], "site", SITE_KEYS, SITE_KEYS, owner=top["site"][0])
         site = SiteConfig(
             origin_lat_deg=y.number(s["origin_lat_deg"][1], "site.origin_lat_deg", minimum=-90, maximum=90),
             origin_lon_deg=y.number(s["origin_lon_deg"][1], "site.origin_lon_deg", minimum=-180, maximum=180),
@@ -350,8 +352,8 @@ def _parse_axes(y: _Yaml, node: yaml.Node) -> tuple[np.ndarray, str]:
     return R, "matrix"
 
 
-def _parse_imu(y: _Yaml, node: yaml.Node) -> ImuModel:
-    m = y.mapping(node, "imu", IMU_KEYS)
+def _parse_imu(y: _Yaml, node: yaml.Node, owner: yaml.Node) -> ImuModel:
+    m = y.mapping(node, "imu", IMU_KEYS, owner=owner)
 
     def num(key: str, default: float, **kw) -> float:
         return y.number(m[key][1], f"imu.{key}", **kw) if key in m else float(default)
@@ -375,8 +377,8 @@ def _parse_imu(y: _Yaml, node: yaml.Node) -> ImuModel:
     )
 
 
-def _parse_odometer(y: _Yaml, node: yaml.Node) -> OdometerModel:
-    m = y.mapping(node, "odometer", ODOMETER_KEYS, ODOMETER_REQUIRED_KEYS)
+def _parse_odometer(y: _Yaml, node: yaml.Node, owner: yaml.Node) -> OdometerModel:
+    m = y.mapping(node, "odometer", ODOMETER_KEYS, ODOMETER_REQUIRED_KEYS, owner=owner)
     noise = (y.number(m["velocity_noise_m_per_s"][1], "odometer.velocity_noise_m_per_s", minimum=0.0)
              if "velocity_noise_m_per_s" in m else DEFAULT_ODOMETER_VELOCITY_NOISE_M_PER_S)
     k = DEFAULT_ODOMETER_SCALE_ERROR
