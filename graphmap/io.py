@@ -528,7 +528,10 @@ def _read_header(path: Path) -> list[str]:
         raise InputError(path, None, f"cannot read: {exc}") from None
     if not first.strip():
         raise InputError(path, 1, "empty header line; expected the column names")
-    return [c.strip() for c in next(csv.reader([first]))]
+    try:
+        return [c.strip() for c in next(csv.reader([first]))]
+    except csv.Error as exc:
+        raise InputError(path, 1, f"cannot parse the header: {exc}") from None
 
 
 def _check_header(path: Path, names: list[str], required: Sequence[str], optional: Sequence[str]) -> None:
@@ -548,10 +551,13 @@ def _check_header(path: Path, names: list[str], required: Sequence[str], optiona
 
 
 def _first_line_with_extra_fields(path: Path, n_fields: int) -> int | None:
-    with open(path, newline="", encoding="utf-8-sig") as fh:
-        for i, row in enumerate(csv.reader(fh), start=1):
-            if len(row) > n_fields:
-                return i
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            for i, row in enumerate(csv.reader(fh), start=1):
+                if len(row) > n_fields:
+                    return i
+    except (OSError, UnicodeDecodeError, csv.Error):
+        pass
     return None
 
 

@@ -309,7 +309,7 @@ def test_axes_flu_rotates_into_frd(tmp_path):
 
 
 def test_axes_matrix_rotates(tmp_path):
-    # sensor x = body right, sensor y = body forward (body <- sensor), sensor z = body down... R rows:
+    # R_body_from_sensor: body x = sensor y, body y = -sensor x, body z = sensor z (a 90 deg yaw)
     run = io.load_run(_write_imu_dir(tmp_path, "[[0, 1, 0], [-1, 0, 0], [0, 0, 1]]"))
     np.testing.assert_allclose(run.imu.omega_b_rad_per_s[0], [0.2, -0.1, 0.3])
     np.testing.assert_allclose(run.imu.f_b_m_per_s2[0], [2.0, -1.0, 9.8])
