@@ -601,6 +601,8 @@ def _read_numeric_csv(path: Path, required: Sequence[str], optional: Sequence[st
         finite = np.isfinite(values)
         if not finite.all():
             i = int(np.flatnonzero(~finite)[0])
+            if df.iloc[i].isna().all():
+                raise InputError(path, i + 2, "empty line (blank lines are not allowed)")
             what = "empty or NaN" if np.isnan(values[i]) else f"not finite ({values[i]!r})"
             raise InputError(path, i + 2, f"column {c!r}: value is {what}")
         out[c] = values

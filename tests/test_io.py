@@ -551,7 +551,7 @@ def test_short_row(run_dir):
 
 def test_blank_line_inside_csv(run_dir):
     edit_line(run_dir / "imu.csv", 6, "")
-    expect_error(run_dir, "imu.csv:6: ", "empty or NaN")
+    expect_error(run_dir, "imu.csv:6: ", "empty line")
 
 
 def test_header_only(run_dir):
