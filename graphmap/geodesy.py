@@ -52,14 +52,15 @@ def ecef_to_geodetic(p_e_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndar
     return np.asarray(lat), np.asarray(lon), np.asarray(h)
 
 
-def R_en_at(lat_deg: float, lon_deg: float) -> np.ndarray:
-    """Rotation ECEF <- local ENU at (lat, lon): columns are east, north, up in ECEF."""
+def R_en_at(lat_deg, lon_deg) -> np.ndarray:
+    """Rotation ECEF <- local ENU at (lat, lon): columns are east, north, up in ECEF.
+    Scalars give (3, 3), arrays of shape S give (*S, 3, 3)."""
     lat, lon = np.radians(lat_deg), np.radians(lon_deg)
     sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
-    east = np.array([-so, co, 0.0])
-    north = np.array([-sl * co, -sl * so, cl])
-    up = np.array([cl * co, cl * so, sl])
-    return np.column_stack([east, north, up])
+    east = np.stack([-so, co, np.zeros_like(so)], axis=-1)
+    north = np.stack([-sl * co, -sl * so, cl], axis=-1)
+    up = np.stack([cl * co, cl * so, sl], axis=-1)
+    return np.stack([east, north, up], axis=-1)
 
 
 def normal_gravity_m_per_s2(lat_deg, h_m) -> np.ndarray:
@@ -114,6 +115,13 @@ class LocalFrame:
         """Earth rotation rate omega_ie in n (ENU) at the origin."""
         lat = np.radians(self.origin_lat_deg)
         return EARTH_RATE_RAD_PER_S * np.array([0.0, np.cos(lat), np.sin(lat)])
+
+    def R_n_local_at(self, p_n_m: np.ndarray) -> np.ndarray:
+        """Rotation n (this frame) <- the local ENU frame at each point p_n, (N, 3, 3).
+        Equal to the identity at the origin; differs by the angle subtended at the
+        Earth's centre (about 1.6e-4 rad per km)."""
+        lat, lon, _ = self.enu_to_geodetic(np.atleast_2d(p_n_m))
+        return np.swapaxes(self.R_en, -1, -2) @ R_en_at(lat, lon)
 
     def gravity_at_n(self, p_n_m: np.ndarray) -> np.ndarray:
         """Normal gravity vector at positions p_n (shape (..., 3)), resolved in this n frame:

@@ -1,0 +1,175 @@
+"""Simulate a survey pass (or two) through a pipe: the reference experiment of
+thesis Chapter 6 by default (configs/thesis_w_pipe.yaml)."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from graphmap.config import (RUN_FORMAT, GnssConfig, ImuModel, OdometerModel, OutputConfig, RunConfig,
+                             SiteConfig)
+from graphmap.geodesy import LocalFrame, enu_to_ned, euler_from_R_nb
+from graphmap.rundata import (GnssFix, ImuData, Markers, OdometerData, Run, SimulationTruth, TruthCentreline,
+                              TruthTrajectory)
+from graphmap.sim.config import SimConfig, SimImuErrors
+from graphmap.sim.kinematics import TrueStates, exact_imu, true_states
+from graphmap.sim.motion import Motion, PullProfile
+from graphmap.sim.pipe import PipeGeometry
+from graphmap.sim.sensors import corrupt_imu, draw_imu_errors, odometer_counts, wheel_speed_o
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SimResult:
+    forward: Run  # A -> B
+    backward: Run | None  # B -> A (the probe turned round at B), on the same clock
+
+
+def simulate(cfg: SimConfig, seed: int = 0, ideal: bool = False) -> SimResult:
+    """Simulate the configured experiment. ``ideal`` turns every sensor error off
+    (biases, noise, scale factors, misalignment, odometer scale and mount error,
+    slips, GNSS noise); pulse quantisation remains, it is how an odometer works."""
+    rng = np.random.default_rng(seed)
+    frame = LocalFrame(cfg.site_lat_deg, cfg.site_lon_deg, cfg.site_h_m)
+    pipe = PipeGeometry(np.zeros(3), cfg.initial_heading_rad, cfg.initial_pitch_rad, cfg.pieces)
+    imu_errors = _ideal_imu(cfg.imu) if ideal else cfg.imu
+    draw = draw_imu_errors(imu_errors, rng)
+    od = cfg.odometer
+    k_cal = 0.0 if ideal else od.calibrated_scale_error
+    k_true = k_cal + (0.0 if ideal else rng.normal(0.0, od.scale_error_residual_sigma))
+    mount_pitch = 0.0 if ideal else rng.normal(0.0, od.mount_pitch_sigma_rad)
+    mount_heading = 0.0 if ideal else rng.normal(0.0, od.mount_heading_sigma_rad)
+    common = _Common(cfg, frame, imu_errors, draw, k_cal, k_true, mount_pitch, mount_heading, ideal)
+
+    forward, t_end = _pass(common, pipe, 0.0, od.slips_s if not ideal else (), f"{cfg.name}-a-to-b", rng)
+    backward = None
+    if cfg.return_pass:
+        backward, _ = _pass(common, pipe.reversed(), t_end, (), f"{cfg.name}-b-to-a", rng)
+    return SimResult(forward, backward)
+
+
+@dataclass(frozen=True)
+class _Common:
+    cfg: SimConfig
+    frame: LocalFrame
+    imu_errors: SimImuErrors
+    draw: object
+    k_calibrated: float
+    k_true: float
+    mount_pitch_rad: float
+    mount_heading_rad: float
+    ideal: bool
+
+
+def _ideal_imu(m: SimImuErrors) -> SimImuErrors:
+    return SimImuErrors(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, m.bias_correlation_time_s, 0.0, 0.0, 0.0)
+
+
+def _pass(c: _Common, pipe: PipeGeometry, t0_s: float, slips_s, name: str,
+          rng: np.random.Generator) -> tuple[Run, float]:
+    cfg = c.cfg
+    duration = pipe.length_m / cfg.pull_speed_m_per_s
+    n_jerks = int(round(cfg.jerks_per_minute * duration / 60.0))
+    t_pull = t0_s + cfg.still_start_s
+    pull = PullProfile(
+        t_start_s=cfg.still_start_s, duration_s=duration, length_m=pipe.length_m,
+        oscillation_amplitude=cfg.oscillation_amplitude, oscillation_hz=cfg.oscillation_hz,
+        oscillation_phase_rad=float(rng.uniform(0, 2 * np.pi)),
+        jerk_times_s=tuple(np.sort(rng.uniform(cfg.still_start_s + 3, cfg.still_start_s + duration - 3, n_jerks))),
+        jerk_speed_m_per_s=cfg.jerk_speed_m_per_s, jerk_width_s=cfg.jerk_width_s,
+        roll_start_rad=float(rng.normal(0.0, cfg.roll_start_sigma_rad)),
+        roll_drift_rad=cfg.roll_drift_rad * float(rng.choice([-1.0, 1.0])),
+        roll_wobble_rad=cfg.roll_wobble_rad)
+    t_local_end = cfg.still_start_s + duration + cfg.still_end_s
+    motion = Motion(pull, t_local_end)
+    if motion.min_pull_speed_m_per_s() <= 0.02:
+        raise ValueError("the hand-pull profile nearly stops the probe; reduce oscillation or jerks")
+
+    n_imu = int(np.floor(t_local_end * cfg.imu_rate_hz + 1e-9)) + 1
+    t_imu_local = np.arange(n_imu) / cfg.imu_rate_hz
+    states = true_states(pipe, motion, t_imu_local)
+    omega_b, f_b = exact_imu(states, c.frame)
+    if not c.ideal:
+        omega_b, f_b = corrupt_imu(omega_b, f_b, cfg.imu_rate_hz, c.imu_errors, c.draw, rng)
+    t_imu = t0_s + t_imu_local
+
+    n_odo = int(np.floor(t_local_end * cfg.odometer_rate_hz + 1e-9)) + 1
+    t_odo_local = np.arange(n_odo) / cfg.odometer_rate_hz
+    odo_states = true_states(pipe, motion, t_odo_local)
+    speed = wheel_speed_o(odo_states, cfg.odometer.lever_arm_b_m, c.mount_pitch_rad, c.mount_heading_rad)
+    counts = odometer_counts(t_odo_local, speed, cfg.odometer.metres_per_pulse, c.k_true,
+                             0.0 if c.ideal else cfg.odometer.velocity_noise_m_per_s,
+                             tuple((a - t0_s, b - t0_s) for a, b in slips_s), rng)
+
+    still = ((t0_s, t_pull), (t_pull + duration, t0_s + t_local_end))
+    gnss = (_fix(c, states, t_imu, "entry", 0.5 * (still[0][0] + still[0][1]), rng),
+            _fix(c, states, t_imu, "exit", 0.5 * (still[1][0] + still[1][1]), rng))
+    run = Run(
+        config=_run_config(c, name, still if cfg.declare_stationary else None),
+        imu=ImuData(t_imu, omega_b, f_b),
+        odometer=OdometerData(t0_s + t_odo_local, counts),
+        gnss=gnss,
+        markers=_markers(motion, t0_s, pipe.length_m, cfg.marker_spacing_m),
+        truth=_truth_centreline(c.frame, pipe, cfg.truth_spacing_m, reverse_chainage=False),
+        truth_trajectory=_truth_trajectory(c.frame, states, t_imu),
+        sim_truth=SimulationTruth(c.k_true, c.mount_pitch_rad, c.mount_heading_rad,
+                                  c.draw.gyro_turn_on_rad_per_s, c.draw.accel_turn_on_m_per_s2,
+                                  tuple(slips_s), still),
+    )
+    log.info("simulated %s: %.1f m, %.0f s, %d IMU samples", name, pipe.length_m, t_local_end, n_imu)
+    return run, t0_s + t_local_end
+
+
+def _fix(c: _Common, states: TrueStates, t_imu: np.ndarray, name: str, t_s: float,
+         rng: np.random.Generator) -> GnssFix:
+    k = int(np.argmin(np.abs(t_imu - t_s)))
+    p = states.p_n_m[k] + states.R_nb[k] @ c.cfg.gnss.lever_arm_b_m
+    sigma = c.cfg.gnss.sigma_enu_m
+    if not c.ideal:
+        p = p + rng.normal(0.0, sigma)
+    lat, lon, h = c.frame.enu_to_geodetic(p)
+    return GnssFix(name, float(lat), float(lon), float(h), sigma.copy())
+
+
+def _markers(motion: Motion, t0_s: float, length_m: float, spacing_m: float) -> Markers:
+    t = np.arange(0.0, motion.t_end_s, 0.001)
+    s = motion.chainage(t)[0]
+    marks = np.arange(spacing_m, length_m - 1e-6, spacing_m)
+    moving = np.nonzero(np.diff(s) > 0)[0]
+    t_mark = np.interp(marks, s[moving + 1], t[moving + 1])
+    return Markers(t0_s + t_mark, marks)
+
+
+def _truth_centreline(frame: LocalFrame, pipe: PipeGeometry, spacing_m: float,
+                      reverse_chainage: bool) -> TruthCentreline:
+    s = np.append(np.arange(0.0, pipe.length_m, spacing_m), pipe.length_m)
+    lat, lon, h = frame.enu_to_geodetic(pipe.position(s))
+    return TruthCentreline(s, lat, lon, h)
+
+
+def _truth_trajectory(frame: LocalFrame, states: TrueStates, t_s: np.ndarray) -> TruthTrajectory:
+    """Velocity and attitude relative to the local NED frame at each point (file convention)."""
+    lat, lon, h = frame.enu_to_geodetic(states.p_n_m)
+    R_local_n = np.swapaxes(frame.R_n_local_at(states.p_n_m), -1, -2)  # local ENU <- n
+    v_local = np.einsum("nij,nj->ni", R_local_n, states.v_n_m_per_s)
+    rph = euler_from_R_nb(R_local_n @ states.R_nb)
+    return TruthTrajectory(t_s, lat, lon, h, enu_to_ned(v_local), rph)
+
+
+def _run_config(c: _Common, name: str, still) -> RunConfig:
+    cfg = c.cfg
+    m = cfg.imu
+    return RunConfig(
+        format=RUN_FORMAT, name=name,
+        imu=ImuModel(np.eye(3), m.gyro_noise_rad_per_s_rthz, m.gyro_bias_instability_rad_per_s,
+                     m.accel_noise_m_per_s2_rthz, m.accel_bias_instability_m_per_s2, m.bias_correlation_time_s),
+        odometer=OdometerModel(cfg.odometer.metres_per_pulse, cfg.odometer.velocity_noise_m_per_s,
+                               c.k_calibrated, cfg.odometer.lever_arm_b_m.copy()),
+        gnss=GnssConfig(cfg.gnss.lever_arm_b_m.copy()),
+        output=OutputConfig(cfg.output_crs),
+        site=SiteConfig(cfg.site_lat_deg, cfg.site_lon_deg, cfg.site_h_m),
+        stationary_s=None if still is None else tuple((float(a), float(b)) for a, b in still),
+    )

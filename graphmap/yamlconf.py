@@ -1,0 +1,150 @@
+"""Small helpers for reading YAML configuration with line numbers in errors.
+
+``read_yaml(text, path)`` returns a ``Node`` tree: plain Python values plus, for
+every mapping key and sequence item, the 1-based line where it was written, so a
+bad value is reported as ``file:line: what is wrong``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from graphmap.errors import InputError
+
+
+@dataclass
+class Section:
+    """A YAML mapping with the line of each key; ``take`` pops keys so that
+    ``finish`` can reject whatever is left (unknown keys)."""
+
+    path: str
+    where: str  # dotted key path, for messages
+    line: int
+    values: dict[str, Any]
+    lines: dict[str, int]
+
+    def error(self, key: str | None, message: str) -> InputError:
+        line = self.lines.get(key, self.line) if key is not None else self.line
+        name = f"{self.where}.{key}" if self.where and key else (key or self.where or "document")
+        return InputError(self.path, line, f"{name}: {message}")
+
+    def has(self, key: str) -> bool:
+        return key in self.values
+
+    def take(self, key: str, default: Any = ..., *, kind: type | tuple = object) -> Any:
+        if key not in self.values:
+            if default is ...:
+                raise self.error(None, f"missing required key '{key}'" + (f" in {self.where}" if self.where else ""))
+            return default
+        value = _plain(self.values.pop(key))
+        if value is None and default is not ...:
+            return default
+        if kind is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if not isinstance(value, kind) or (isinstance(value, bool) and kind in (int, float)):
+            kname = kind.__name__ if isinstance(kind, type) else "/".join(k.__name__ for k in kind)
+            raise self.error(key, f"expected {kname}, got {value!r}")
+        return value
+
+    def number(self, key: str, default: Any = ..., *, minimum: float | None = None,
+               positive: bool = False) -> float:
+        value = self.take(key, default, kind=float)
+        if value is None:
+            return value
+        if positive and not value > 0:
+            raise self.error(key, f"must be positive, got {value!r}")
+        if minimum is not None and value < minimum:
+            raise self.error(key, f"must be >= {minimum}, got {value!r}")
+        return float(value)
+
+    def vector(self, key: str, n: int, default: Any = ...) -> list[float]:
+        value = self.take(key, default, kind=list)
+        if value is None:
+            return value
+        if len(value) != n or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value):
+            raise self.error(key, f"expected a list of {n} numbers, got {value!r}")
+        return [float(x) for x in value]
+
+    def sections(self, key: str) -> list["Section"]:
+        """A required list of mappings (e.g. the pieces of a pipe)."""
+        if key not in self.values:
+            raise self.error(None, f"missing required key '{key}'")
+        node = self.values.pop(key)
+        if not isinstance(node, Items) or not node.values or not all(isinstance(v, Section) for v in node.values):
+            raise self.error(key, "expected a non-empty list of mappings")
+        return list(node.values)
+
+    def section(self, key: str, required: bool = True) -> "Section | None":
+        if key not in self.values:
+            if required:
+                raise self.error(None, f"missing required section '{key}'")
+            return None
+        node = self.values.pop(key)
+        if not isinstance(node, Section):
+            raise self.error(key, "expected a mapping")
+        return node
+
+    def finish(self) -> None:
+        for key in self.values:
+            raise self.error(key, "unknown key")
+
+
+@dataclass
+class Items:
+    """A YAML sequence with the line of each item."""
+
+    values: list[Any]
+    lines: list[int]
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, Items):
+        return [_plain(v) for v in value.values]
+    return value
+
+
+def _convert(node: yaml.Node, path: str, where: str) -> Any:
+    if isinstance(node, yaml.MappingNode):
+        values: dict[str, Any] = {}
+        lines: dict[str, int] = {}
+        for k, v in node.value:
+            key = yaml.safe_load(yaml.serialize(k)) if not isinstance(k, yaml.ScalarNode) else k.value
+            if not isinstance(key, str):
+                raise InputError(path, k.start_mark.line + 1, f"keys must be strings, got {key!r}")
+            if key in values:
+                raise InputError(path, k.start_mark.line + 1, f"duplicate key '{key}'")
+            values[key] = _convert(v, path, f"{where}.{key}" if where else key)
+            lines[key] = k.start_mark.line + 1
+        return Section(path, where, node.start_mark.line + 1, values, lines)
+    if isinstance(node, yaml.SequenceNode):
+        return Items([_convert(v, path, where) for v in node.value], [v.start_mark.line + 1 for v in node.value])
+    return yaml.safe_load(yaml.serialize(node))
+
+
+def read_yaml(text: str, path: str | Path) -> Section:
+    """Parse YAML text into a Section tree; syntax errors become InputError with the line."""
+    path = str(path)
+    try:
+        node = yaml.compose(text, Loader=yaml.SafeLoader)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        raise InputError(path, None if mark is None else mark.line + 1, f"invalid YAML: {exc}") from None
+    if node is None:
+        raise InputError(path, 1, "empty file")
+    root = _convert(node, path, "")
+    if not isinstance(root, Section):
+        raise InputError(path, 1, "expected a mapping at the top level")
+    return root
+
+
+def read_yaml_file(path: str | Path) -> Section:
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise InputError(p, None, f"cannot read: {exc.strerror}") from None
+    return read_yaml(text, p)

@@ -1,0 +1,134 @@
+"""Physics of the simulator, checked by an independent strapdown integration in
+ECEF (not the tangent frame the simulator works in) and by closed-form cases."""
+
+import numpy as np
+import pytest
+
+from graphmap.geodesy import (EARTH_RATE_RAD_PER_S, R_ENU_FROM_NED, R_en_at, R_ned_b_from_euler, ecef_to_geodetic,
+                              geodetic_to_ecef, normal_gravity_m_per_s2)
+from graphmap.sim import load_sim_config, simulate
+
+CONFIG = "configs/thesis_w_pipe.yaml"
+
+
+def _skew(w):
+    return np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+
+
+def _gravity_e(p_e):
+    lat, lon, h = ecef_to_geodetic(p_e)
+    lat_r, lon_r = np.radians(lat), np.radians(lon)
+    up = np.array([np.cos(lat_r) * np.cos(lon_r), np.cos(lat_r) * np.sin(lon_r), np.sin(lat_r)])
+    return -normal_gravity_m_per_s2(lat, h) * up
+
+
+def _R_eb(traj, k):
+    R_ned_b = R_ned_b_from_euler(*traj.rph_rad[k])
+    return R_en_at(traj.lat_deg[k], traj.lon_deg[k]) @ R_ENU_FROM_NED @ R_ned_b
+
+
+def _orthonormalise(R):
+    u, _, vt = np.linalg.svd(R)
+    return u @ vt
+
+
+def _midpoints(x):
+    """Samples half-way between x[k] and x[k+1], by 4-point (cubic) interpolation."""
+    xp = np.vstack([2 * x[0] - x[1], x, 2 * x[-1] - x[-2]])
+    return (-xp[:-3] + 9 * xp[1:-2] + 9 * xp[2:-1] - xp[3:]) / 16.0
+
+
+def strapdown_ecef(run):
+    """Fourth-order (RK4) strapdown in ECEF from the true initial state:
+    dR/dt = R [w_ib x] - [W x] R,  dv/dt = R f + g(p) - 2 W x v,  dp/dt = v."""
+    traj, imu = run.truth_trajectory, run.imu
+    W = np.array([0.0, 0.0, EARTH_RATE_RAD_PER_S])
+    Wx = _skew(W)
+    p = geodetic_to_ecef(traj.lat_deg[0], traj.lon_deg[0], traj.h_m[0])
+    v = R_en_at(traj.lat_deg[0], traj.lon_deg[0]) @ R_ENU_FROM_NED @ traj.v_ned_m_per_s[0]
+    R = _R_eb(traj, 0)
+    t, w, f = imu.t_s, imu.omega_b_rad_per_s, imu.f_b_m_per_s2
+    w_mid, f_mid = _midpoints(w), _midpoints(f)
+
+    def deriv(R, v, p, w_b, f_b):
+        return R @ _skew(w_b) - Wx @ R, R @ f_b + _gravity_e(p) - 2 * np.cross(W, v), v
+
+    out = [p]
+    for k in range(len(t) - 1):
+        dt = t[k + 1] - t[k]
+        k1 = deriv(R, v, p, w[k], f[k])
+        k2 = deriv(R + 0.5 * dt * k1[0], v + 0.5 * dt * k1[1], p + 0.5 * dt * k1[2], w_mid[k], f_mid[k])
+        k3 = deriv(R + 0.5 * dt * k2[0], v + 0.5 * dt * k2[1], p + 0.5 * dt * k2[2], w_mid[k], f_mid[k])
+        k4 = deriv(R + dt * k3[0], v + dt * k3[1], p + dt * k3[2], w[k + 1], f[k + 1])
+        R = _orthonormalise(R + dt / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]))
+        v = v + dt / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+        p = p + dt / 6 * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
+        out.append(p)
+    return np.array(out)
+
+
+@pytest.fixture(scope="module")
+def ideal_runs():
+    return simulate(load_sim_config(CONFIG), seed=3, ideal=True)
+
+
+@pytest.mark.parametrize("which", ["forward", "backward"])
+def test_ideal_imu_reproduces_truth_by_independent_strapdown(ideal_runs, which):
+    run = getattr(ideal_runs, which)
+    p_int = strapdown_ecef(run)
+    traj = run.truth_trajectory
+    p_true = geodetic_to_ecef(traj.lat_deg, traj.lon_deg, traj.h_m)
+    err = np.linalg.norm(p_int - p_true, axis=1)
+    # 160 s of free inertial navigation with no aiding: exact synthesis keeps it at mm level
+    assert err.max() < 0.001, f"max strapdown error {err.max():.4f} m"
+
+
+def test_still_imu_reads_minus_gravity_plus_earth_rate(ideal_runs):
+    run = ideal_runs.forward
+    traj = run.truth_trajectory
+    k = 100  # 1 s into the first still period
+    R_eb = _R_eb(traj, k)
+    p_e = geodetic_to_ecef(traj.lat_deg[k], traj.lon_deg[k], traj.h_m[k])
+    f_expected = -R_eb.T @ _gravity_e(p_e)
+    w_expected = R_eb.T @ np.array([0.0, 0.0, EARTH_RATE_RAD_PER_S])
+    np.testing.assert_allclose(run.imu.f_b_m_per_s2[k], f_expected, atol=1e-9)
+    np.testing.assert_allclose(run.imu.omega_b_rad_per_s[k], w_expected, atol=1e-12)
+    assert np.linalg.norm(run.imu.f_b_m_per_s2[k]) == pytest.approx(9.793, abs=1e-3)  # Ningbo
+
+
+def test_pulse_count_matches_path_length(ideal_runs):
+    run = ideal_runs.forward
+    cfg = run.config.odometer
+    distance = run.odometer.count[-1] * cfg.metres_per_pulse
+    length = run.truth.chainage_m[-1]
+    # ideal: no scale error; the wheel sits at a lever arm, so it travels slightly
+    # more or less than the IMU on the bends (mm), plus one pulse of quantisation
+    assert abs(distance - length) < cfg.metres_per_pulse + 0.01
+    assert np.all(np.diff(run.odometer.count) >= 0)
+
+
+def test_scale_error_and_slip_in_counts():
+    cfg = load_sim_config(CONFIG)
+    run = simulate(cfg, seed=5).forward
+    k = run.sim_truth.odometer_scale_error
+    t, c = run.odometer.t_s, run.odometer.count
+    in_slip = (t >= 96.0) & (t < 102.0)
+    assert c[in_slip].max() - c[in_slip].min() == 0  # frozen
+    traj = run.truth_trajectory
+    p = geodetic_to_ecef(traj.lat_deg, traj.lon_deg, traj.h_m)
+    moved = np.linalg.norm(np.diff(p[(traj.t_s >= 96) & (traj.t_s <= 102)], axis=0), axis=1).sum()
+    assert moved > 1.0  # the probe did move while the wheel slipped
+    slip_free = (1 + k) * (run.truth.chainage_m[-1] - moved)
+    assert abs(c[-1] * cfg.odometer.metres_per_pulse - slip_free) < 0.15
+
+
+def test_return_pass_ends_where_forward_began(ideal_runs):
+    fwd, back = ideal_runs.forward, ideal_runs.backward
+    assert back.imu.t_s[0] == pytest.approx(fwd.imu.t_s[-1])
+    a = geodetic_to_ecef(fwd.truth_trajectory.lat_deg[0], fwd.truth_trajectory.lon_deg[0], fwd.truth_trajectory.h_m[0])
+    b = geodetic_to_ecef(back.truth_trajectory.lat_deg[-1], back.truth_trajectory.lon_deg[-1],
+                         back.truth_trajectory.h_m[-1])
+    assert np.linalg.norm(a - b) < 1e-6
+    heading_a = fwd.truth_trajectory.rph_rad[0, 2]
+    heading_b = back.truth_trajectory.rph_rad[-1, 2]
+    assert abs(np.angle(np.exp(1j * (heading_b - heading_a - np.pi)))) < 1e-4
