@@ -1,0 +1,249 @@
+"""report.html: one self-contained page per method (figures embedded as base64 PNG,
+an inline stylesheet, no scripts and no external links) that a surveyor can send to
+a client. Built by string assembly; every piece of text is escaped with
+``html.escape``.
+
+Sections: summary (run, method, span, length, ends in WGS84 and the output CRS,
+accuracy against the 10 cm / 30 cm / 0.5 %-of-length requirements when truth
+exists), plan and profile with the 2-sigma band, errors (when truth exists),
+uncertainty, calibration estimates, still periods and detected slips (robust
+weight < 0.5), remarks, files delivered, resolved configuration.
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime as _dt
+import html
+import json
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+import graphmap
+from graphmap.evaluate import (SLIP_WEIGHT_THRESHOLD, AxisStats, Centreline, ErrorSet, Metrics,
+                               slip_intervals)
+from graphmap.results import TrajectoryEstimate
+from graphmap.rundata import Run
+from graphmap.units import RAD_TO_DEG
+
+REQUIREMENT_M = 0.10  # Mapping the Underworld: pipe position to 10 cm
+ACCEPTABLE_M = 0.30  # 30 cm acceptable
+LENGTH_FRACTION = 0.005  # China: 0.5 % of length
+
+FIGURE_CAPTIONS = {
+    "plan": "Plan: estimated centreline with its ±2σ cross-track band, truth and GNSS fixes "
+            "(local east/north at the site origin, equal scale).",
+    "profile": "Profile: height along chainage with the ±2σ band.",
+    "error_chainage": "Horizontal and height error (estimate − truth) along chainage.",
+    "uncertainty": "1σ position uncertainty along chainage.",
+    "robust_weights": "Robust weights of the odometer measurements; below 0.5 counts as a slip.",
+}
+
+_CSS = """
+body{font-family:Helvetica,Arial,sans-serif;margin:2em auto;max-width:60em;color:#222;line-height:1.4}
+h1{font-size:1.5em;border-bottom:2px solid #246;padding-bottom:.2em}
+h2{font-size:1.2em;color:#246;margin-top:1.6em}
+table{border-collapse:collapse;margin:.5em 0}
+th,td{border:1px solid #bbb;padding:.25em .6em;text-align:right}
+th{background:#eef2f7}
+td.l,th.l{text-align:left}
+figure{margin:1em 0}
+figure img{max-width:100%;border:1px solid #ddd}
+figcaption{font-size:.9em;color:#555}
+.ok{color:#161}.bad{color:#a11}
+pre{background:#f6f6f6;padding:.6em;overflow-x:auto;font-size:.85em}
+.small{font-size:.85em;color:#555}
+"""
+
+
+def _e(x) -> str:
+    return html.escape(str(x), quote=True)
+
+
+def _f(x: float | None, digits: int = 3, unit: str = "") -> str:
+    if x is None or not math.isfinite(float(x)):
+        return "—"
+    return f"{float(x):.{digits}f}{unit}"
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]], left_cols: int = 1) -> str:
+    """HTML table; cells are already-escaped strings."""
+    h = "".join(f'<th class="l">{c}</th>' if i < left_cols else f"<th>{c}</th>"
+                for i, c in enumerate(header))
+    body = []
+    for r in rows:
+        body.append("<tr>" + "".join(f'<td class="l">{c}</td>' if i < left_cols else f"<td>{c}</td>"
+                                     for i, c in enumerate(r)) + "</tr>")
+    return f"<table><thead><tr>{h}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+
+
+def _kv(rows: Sequence[tuple[str, str]]) -> str:
+    """Two-column key/value table; keys are escaped here, values must be escaped already."""
+    return "<table><tbody>" + "".join(f'<tr><th class="l">{_e(k)}</th><td class="l">{v}</td></tr>'
+                                      for k, v in rows) + "</tbody></table>"
+
+
+def _img(png: bytes, alt: str) -> str:
+    return f'<img alt="{_e(alt)}" src="data:image/png;base64,{base64.b64encode(png).decode("ascii")}">'
+
+
+def _intervals(iv: Sequence[tuple[float, float]]) -> str:
+    if not iv:
+        return "none"
+    return ", ".join(f"{a:.2f}–{b:.2f} s" for a, b in iv)
+
+
+def _summary(run: Run, est: TrajectoryEstimate, cl: Centreline, m: Metrics | None) -> str:
+    rows = [("Run", _e(run.config.name)), ("Method", _e(est.method))]
+    if run.directory is not None:
+        rows.append(("Run directory", _e(run.directory)))
+    rows += [("Time span", _e(f"{est.t_s[0]:.2f} – {est.t_s[-1]:.2f} s ({len(est.t_s)} epochs)")),
+             ("Centreline length (chainage)", _e(_f(cl.length_m, 3, " m")) +
+              " <span class=small>(3-D arc length of the estimated track; an out-and-back pass counts twice)</span>")]
+    if m is not None:
+        rows.append(("Pipe length used for %", _e(f"{_f(m.pipe_length_m, 3, ' m')} (from {m.pipe_length_source})")))
+    for label, i in (("Start", 0), ("End", -1)):
+        txt = (f"lat {cl.lat_deg[i]:.9f}°, lon {cl.lon_deg[i]:.9f}°, h {cl.h_m[i]:.3f} m "
+               f"(WGS84, ellipsoidal)")
+        if cl.easting_m is not None:
+            txt += f"; E {cl.easting_m[i]:.3f} m, N {cl.northing_m[i]:.3f} m ({cl.crs})"
+        rows.append((label, _e(txt)))
+    f = est.frame
+    rows.append(("Local frame", _e(f"ENU at lat {f.origin_lat_deg:.9f}°, lon {f.origin_lon_deg:.9f}°, "
+                                   f"h {f.origin_h_m:.3f} m")))
+    if cl.sigma_p_n_m is not None:
+        sh = np.hypot(cl.sigma_p_n_m[:, 0], cl.sigma_p_n_m[:, 1])
+        rows.append(("Largest 1σ", _e(f"horizontal {sh.max():.3f} m, height {cl.sigma_p_n_m[:, 2].max():.3f} m")))
+    rows.append(("Estimation runtime", _e(_f(est.runtime_s, 2, " s"))))
+    es = None if m is None else m.primary
+    if es is not None:
+        lim = LENGTH_FRACTION * m.pipe_length_m
+        worst = max(es.max_horizontal_m, es.max_height_m)
+
+        def verdict(limit: float) -> str:
+            ok = worst <= limit
+            return f'<span class="{"ok" if ok else "bad"}">{"met" if ok else "not met"}</span>'
+
+        rows.append(("Accuracy (largest error at the " + es.basis + ")",
+                     _e(f"horizontal {es.max_horizontal_m:.3f} m ({es.max_horizontal_pct:.2f} % of length), "
+                        f"height {es.max_height_m:.3f} m ({es.max_height_pct:.2f} % of length)")))
+        rows.append(("Requirements",
+                     f"10 cm: {verdict(REQUIREMENT_M)}; 30 cm: {verdict(ACCEPTABLE_M)}; "
+                     f"0.5 % of length ({_e(_f(lim, 3, ' m'))}): {verdict(lim)}"))
+    else:
+        rows.append(("Accuracy", "no truth for this run: errors cannot be stated; see the 1σ uncertainty"))
+    return _kv(rows)
+
+
+def _axis_rows(es: ErrorSet) -> list[list[str]]:
+    def row(name: str, a: AxisStats) -> list[str]:
+        return [_e(name), _f(a.rms_m), _f(a.min_m), _f(a.max_m), _f(a.mean_m)]
+    return [row("N", es.north), row("E", es.east), row("H", es.height)]
+
+
+def _errors(m: Metrics) -> str:
+    parts = ['<p class="small">Errors are estimate − truth in the local ENU frame, metres. '
+             'Min and Max are of |error| (as in the thesis, Table 6.2); Mean is the signed bias.'
+             + (_e(f" Evaluated for t ≤ {m.until_s:g} s.") if m.until_s is not None else "") + "</p>"]
+    for es, title in ((m.markers, "At the rope marks (markers.csv)"),
+                      (m.trajectory, "Along the whole truth trajectory (simulated run)")):
+        if es is None:
+            continue
+        parts.append(f"<h3>{_e(title)} — {es.count} points</h3>")
+        parts.append(_table(["axis", "RMS [m]", "Min [m]", "Max [m]", "Mean [m]"], _axis_rows(es)))
+        parts.append(_kv([
+            ("Horizontal RMS", _e(f"{es.horizontal_rms_m:.3f} m (2-D); {es.horizontal_rms_per_axis_m:.3f} m "
+                                  f"per axis, √((N²+E²)/2), as the thesis quotes it")),
+            ("Max horizontal", _e(f"{es.max_horizontal_m:.3f} m ({es.max_horizontal_pct:.2f} % of length)")),
+            ("Max height", _e(f"{es.max_height_m:.3f} m ({es.max_height_pct:.2f} % of length)")),
+        ]))
+    if m.cross_track is not None:
+        c = m.cross_track
+        parts.append(f"<h3>Surveyed centreline to the estimated centreline — {len(c.chainage_m)} points</h3>")
+        parts.append(_kv([
+            ("Horizontal distance", _e(f"RMS {c.horizontal_rms_m:.3f} m, max {c.horizontal_max_m:.3f} m")),
+            ("Vertical offset", _e(f"RMS {c.vertical.rms_m:.3f} m, max |·| {c.vertical.max_m:.3f} m, "
+                                   f"mean {c.vertical.mean_m:+.3f} m")),
+        ]))
+    if m.consistency is not None:
+        k = m.consistency
+        parts.append(_kv([("Consistency RMS(error/σ)",
+                           _e(f"E {k.east:.2f}, N {k.north:.2f}, U {k.up:.2f} "
+                              f"({k.count} points, {k.basis}; about 1 when σ is realistic)"))]))
+    return "".join(parts)
+
+
+def _calibration(est: TrajectoryEstimate, m: Metrics | None) -> str:
+    c = est.calibration
+    if c is None:
+        return "<p>This method does not estimate the odometer calibration.</p>"
+    checks = {k.name: k for k in (m.calibration if m is not None else ())}
+
+    def row(label: str, name: str, value: float, sigma: float | None, scale: float, unit: str, d: int):
+        t = checks.get(name)
+        truth = None if t is None else t.truth
+        err = None if t is None else t.error
+        return [_e(label), _e(_f(value * scale, d) + unit),
+                _e("—" if sigma is None else _f(sigma * scale, d) + unit),
+                _e("—" if truth is None else _f(truth * scale, d) + unit),
+                _e("—" if err is None else _f(err * scale, d) + unit)]
+
+    rows = [row("odometer scale error k (measured = (1+k)·true)", "odometer_scale_error",
+                c.scale_error, c.scale_error_sigma, 1.0, "", 5),
+            row("mount pitch", "mount_pitch_rad", c.mount_pitch_rad, c.mount_pitch_sigma_rad, RAD_TO_DEG, "°", 3),
+            row("mount heading", "mount_heading_rad", c.mount_heading_rad, c.mount_heading_sigma_rad,
+                RAD_TO_DEG, "°", 3)]
+    return _table(["parameter", "estimate", "1σ", "truth (simulator)", "error"], rows)
+
+
+def render_report(run: Run, est: TrajectoryEstimate, cl: Centreline, m: Metrics | None,
+                  figures: Mapping[str, bytes], *, resolved_config: Mapping | None = None,
+                  files: Sequence[str] = (), generated_utc: _dt.datetime | None = None) -> str:
+    """The whole report page as a string. ``figures`` maps a figure stem (see
+    ``FIGURE_CAPTIONS``) to PNG bytes; ``files`` lists the deliverables beside it."""
+    when = generated_utc or _dt.datetime.now(_dt.timezone.utc)
+    title = f"Pipe centreline — {run.config.name} — {est.method}"
+    body = [f"<h1>{_e(title)}</h1>",
+            f'<p class="small">graphmap {_e(graphmap.__version__)}, generated '
+            f'{_e(when.strftime("%Y-%m-%d %H:%M UTC"))}</p>',
+            "<h2>Summary</h2>", _summary(run, est, cl, m)]
+
+    def fig(stem: str) -> None:
+        if stem in figures:
+            body.append(f"<figure>{_img(figures[stem], stem)}<figcaption>{_e(FIGURE_CAPTIONS.get(stem, stem))}"
+                        f"</figcaption></figure>")
+
+    body.append("<h2>Plan and profile</h2>")
+    fig("plan")
+    fig("profile")
+    if m is not None and (m.primary is not None or m.cross_track is not None):
+        body.append("<h2>Errors against the truth</h2>")
+        body.append(_errors(m))
+        fig("error_chainage")
+    if "uncertainty" in figures:
+        body.append("<h2>Uncertainty</h2>")
+        fig("uncertainty")
+    body.append("<h2>Calibration estimates</h2>")
+    body.append(_calibration(est, m))
+    body.append("<h2>Still periods and slips</h2>")
+    slips = slip_intervals(est)
+    body.append(_kv([
+        ("Still periods used", _e(_intervals(est.stationary_s))),
+        (f"Detected slips (robust weight < {SLIP_WEIGHT_THRESHOLD:g})",
+         _e(_intervals(slips)) if est.robust_weights is not None
+         else "this method does not weight the odometer measurements"),
+    ]))
+    fig("robust_weights")
+    if est.notes:
+        body.append("<h2>Remarks</h2><ul>" + "".join(f"<li>{_e(n)}</li>" for n in est.notes) + "</ul>")
+    if files:
+        body.append("<h2>Files delivered</h2><ul>" + "".join(f"<li>{_e(f)}</li>" for f in files) + "</ul>")
+    if resolved_config is not None:
+        cfg = json.dumps(resolved_config, indent=2, sort_keys=False, default=str)
+        body.append("<h2>Configuration</h2><details><summary>resolved configuration</summary>"
+                    f"<pre>{_e(cfg)}</pre></details>")
+    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<title>{_e(title)}</title><style>{_CSS}</style></head><body>"
+            + "\n".join(body) + "</body></html>\n")
