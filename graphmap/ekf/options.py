@@ -1,0 +1,169 @@
+"""Tuning of the EKF family: one frozen dataclass, SI units inside.
+
+Defaults are the thesis tuning (Section 6.2.3, 6.2.4.2, 6.2.5 and the appendix
+listing) except where a field says otherwise. ``EkfOptions.from_dict`` reads
+the user-facing keys, which carry their units in their names (``KEYS`` below:
+``initial_level_sigma_deg``, ``gyro_bias_sigma_deg_per_h`` ...), converts them
+once and rejects unknown keys with a ``graphmap.errors.InputError``.
+
+IMU noise densities and bias instabilities are *not* options: they are sensor
+properties and come from run.yaml (``graphmap.config.ImuModel``); so does the
+odometer velocity noise (``OdometerModel.velocity_noise_m_per_s``). The fields
+``accel_bias_sigma_m_per_s2`` / ``gyro_bias_sigma_rad_per_s`` below are the
+*initial* bias uncertainties of the filter (thesis ``init_b_a_unc``,
+``init_b_g_unc``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+from graphmap.errors import InputError
+from graphmap.units import DEG_PER_H_TO_RAD_PER_S, DEG_TO_RAD
+
+
+@dataclass(frozen=True)
+class EkfOptions:
+    """EKF tuning. Every field is SI; the matching user key is in ``KEYS``."""
+
+    update_interval_s: float = 1.0
+    """Odometer (and ZUPT) update interval; the thesis' ``tor_s`` = 1 s. The odometer
+    speed is the count difference over this interval divided by its length."""
+
+    covariance_interval_s: float = 0.1
+    """Covariance propagation interval. The nominal state is integrated at the IMU
+    rate; the 15/17-state covariance is propagated at this lower rate with a
+    second-order transition matrix. 0.1 s keeps the discretisation error of
+    Phi = I + F dt + (F dt)^2 / 2 far below the process noise (F's largest
+    entries are |f| ~ g coupling attitude to velocity, g dt^3/6 ~ 2e-3) while
+    cutting the matrix work 10x against the 100 Hz IMU. Must divide
+    ``update_interval_s`` (rounded to whole IMU samples)."""
+
+    initial_level_sigma_rad: float = 0.5 * DEG_TO_RAD
+    """Initial roll/pitch sigma (thesis ``init_att_unc`` = 0.5 deg)."""
+
+    initial_heading_sigma_rad: float | None = None
+    """Initial heading sigma. None: take ``Alignment.heading_sigma_rad`` from
+    ``graphmap.alignment.coarse_alignment``. The thesis had a magnetometer heading
+    with 0.5 deg; here the heading comes from the entry->exit bearing, which differs
+    from the probe's heading in the first pipe section by the pipe's plan geometry
+    (several degrees for the W-shaped pipe), so the prior must be wide or the
+    filter is over-confident and the exit fix cannot pull the heading."""
+
+    initial_velocity_sigma_m_per_s: float = 0.1
+    """Initial velocity sigma (thesis ``init_vel_unc``)."""
+
+    initial_position_sigma_m: float = 0.1
+    """Initial position sigma of the IMU point before the entry fix is applied
+    (thesis ``init_pos_unc``); the entry fix then enters as a GNSS update."""
+
+    accel_bias_sigma_m_per_s2: float = 0.0004
+    """Initial accelerometer bias sigma (thesis ``init_b_a_unc``)."""
+
+    gyro_bias_sigma_rad_per_s: float = 18.0 * DEG_PER_H_TO_RAD_PER_S
+    """Initial sigma of the gyro bias left after the still-period mean is removed
+    (thesis ``init_b_g_unc`` = 18 deg/h)."""
+
+    mount_sigma_rad: float = 1.0 * DEG_TO_RAD
+    """Prior sigma of the odometer mount pitch and heading (random constants,
+    thesis 1 deg). Used by the tightly coupled variants only."""
+
+    bias_correlation_time_s: float | None = None
+    """First-order Gauss-Markov correlation time of both biases. None: run.yaml's
+    ``imu.bias_correlation_time_s`` (the thesis used 100 s)."""
+
+    nhc_noise_m_per_s: float = 0.02
+    """Sigma of the two non-holonomic constraints (zero lateral and vertical
+    velocity of the wheel contact in the odometer frame). The probe is held on the
+    pipe axis by two centralising wheel sets, so the constraint is tight; 0.02 m/s
+    (about the odometer noise) also absorbs the pipe joints' steps."""
+
+    zupt_noise_m_per_s: float = 0.005
+    """Sigma of a zero-velocity update (each axis) in the still windows."""
+
+    zupt_still_margin_s: float = 0.5
+    """ZUPTs are applied only this far inside a still window (its edges are where
+    the probe starts or stops)."""
+
+    igg_k0: float = 3.5
+    """IGG: standardised residuals up to k0 keep full weight (thesis 3.5)."""
+
+    igg_k1: float = 8.0
+    """IGG: standardised residuals beyond k1 are rejected (thesis 8)."""
+
+    igg_exponent: float = 2.0
+    """Exponent of the down-weighting segment, w = k0/|v| ((k1 - |v|)/(k1 - k0))^e.
+    2 is Yang et al. (2001)'s IGG III, which Eq. 5.21 cites; the thesis' listing
+    inflates R with e = 1."""
+
+    def __post_init__(self) -> None:
+        positive = ("update_interval_s", "covariance_interval_s", "initial_level_sigma_rad",
+                    "initial_velocity_sigma_m_per_s", "initial_position_sigma_m",
+                    "accel_bias_sigma_m_per_s2", "gyro_bias_sigma_rad_per_s", "mount_sigma_rad",
+                    "nhc_noise_m_per_s", "zupt_noise_m_per_s", "igg_k0", "igg_exponent")
+        for name in positive:
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"EkfOptions.{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("initial_heading_sigma_rad", "bias_correlation_time_s"):
+            value = getattr(self, name)
+            if value is not None and not value > 0.0:
+                raise ValueError(f"EkfOptions.{name} must be > 0 or None, got {value!r}")
+        if self.zupt_still_margin_s < 0.0:
+            raise ValueError("EkfOptions.zupt_still_margin_s must be >= 0")
+        if not self.igg_k1 > self.igg_k0:
+            raise ValueError("EkfOptions.igg_k1 must exceed igg_k0")
+        if self.covariance_interval_s > self.update_interval_s:
+            raise ValueError("EkfOptions.covariance_interval_s must not exceed update_interval_s")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], path: str | Path | None = None) -> "EkfOptions":
+        """Options from user keys (``KEYS``); missing keys take the defaults.
+        Raises InputError naming ``path`` on an unknown key or a bad value."""
+        if d is None:
+            return cls()
+        if not isinstance(d, dict):
+            raise InputError(path, None, f"EKF options must be a mapping, got {type(d).__name__}")
+        unknown = sorted(set(d) - set(KEYS))
+        if unknown:
+            raise InputError(path, None, f"unknown EKF option(s) {', '.join(map(repr, unknown))}; "
+                                         f"known: {', '.join(sorted(KEYS))}")
+        values: dict[str, Any] = {}
+        for key, raw in d.items():
+            field_name, factor = KEYS[key]
+            if raw is None and field_name in _OPTIONAL:
+                values[field_name] = None
+                continue
+            if isinstance(raw, bool) or not isinstance(raw, (int, float)):
+                raise InputError(path, None, f"EKF option {key!r} must be a number, got {raw!r}")
+            values[field_name] = float(raw) * factor
+        try:
+            return replace(cls(), **values)
+        except ValueError as exc:
+            raise InputError(path, None, str(exc)) from exc
+
+
+_OPTIONAL = {"initial_heading_sigma_rad", "bias_correlation_time_s"}
+
+KEYS: dict[str, tuple[str, float]] = {
+    "update_interval_s": ("update_interval_s", 1.0),
+    "covariance_interval_s": ("covariance_interval_s", 1.0),
+    "initial_level_sigma_deg": ("initial_level_sigma_rad", DEG_TO_RAD),
+    "initial_heading_sigma_deg": ("initial_heading_sigma_rad", DEG_TO_RAD),
+    "initial_velocity_sigma_m_per_s": ("initial_velocity_sigma_m_per_s", 1.0),
+    "initial_position_sigma_m": ("initial_position_sigma_m", 1.0),
+    "accel_bias_sigma_m_per_s2": ("accel_bias_sigma_m_per_s2", 1.0),
+    "gyro_bias_sigma_deg_per_h": ("gyro_bias_sigma_rad_per_s", DEG_PER_H_TO_RAD_PER_S),
+    "mount_sigma_deg": ("mount_sigma_rad", DEG_TO_RAD),
+    "bias_correlation_time_s": ("bias_correlation_time_s", 1.0),
+    "nhc_noise_m_per_s": ("nhc_noise_m_per_s", 1.0),
+    "zupt_noise_m_per_s": ("zupt_noise_m_per_s", 1.0),
+    "zupt_still_margin_s": ("zupt_still_margin_s", 1.0),
+    "igg_k0": ("igg_k0", 1.0),
+    "igg_k1": ("igg_k1", 1.0),
+    "igg_exponent": ("igg_exponent", 1.0),
+}
+"""User key (units in the name) -> (EkfOptions field, factor to SI)."""
+
+assert {f for f, _ in KEYS.values()} == {f.name for f in fields(EkfOptions)}
