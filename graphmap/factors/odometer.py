@@ -26,7 +26,10 @@ Coriolis (2 omega_ie x v ~ 4e-5 m/s^2) and the change of gravity across the pipe
 Factors (calibration variable ``cal = [k, mount_pitch, mount_heading]``)::
 
     distance:       e = (1 + k) x_o(cal)^T w - z          z = pulses * metres_per_pulse
-    non-holonomic:  e = [y_o(cal)^T w, z_o(cal)^T w]      (sideways, vertical displacement)
+    non-holonomic:  e = [y_o(cal)^T w, z_o(cal)^T w]      (wheel's sideways, vertical displacement
+                                                           in the odometer frame: the thesis' model)
+    body non-holonomic: e = [e_y^T, e_z^T] (w - lever_term)  (the IMU point's, in the body frame:
+                                                           the simulator's model, body x on the pipe)
 
 Keys of both: pose X_i (Pose3), velocity V_i (Vector3), bias B_i
 (imuBias.ConstantBias, [accelerometer, gyro]), calibration (Vector3).
@@ -56,6 +59,8 @@ class WheelPreintegration:
     c: np.ndarray  # (3,)
     c_H_ba: np.ndarray  # (3, 3)
     accel_bias_hat_m_per_s2: np.ndarray  # (3,)
+    lever_term: np.ndarray  # (3,) (int omega_nb_b dtau) x lever_b, the part of c due to the lever arm
+    dR_end: np.ndarray  # (3, 3) rotation increment over the whole interval (R_i^T R_j)
 
 
 @dataclass(frozen=True)
@@ -126,9 +131,11 @@ def preintegrate_wheel(omega_nb_b_rad_per_s: np.ndarray, f_b_m_per_s2: np.ndarra
             tr_R[:, m + 1] = dR
             tr_v[:, m + 1] = dv
             tr_p[:, m + 1] = dp
-    c = c + np.cross(theta, np.asarray(lever_b_m, float))
+    lever_term = np.cross(theta, np.asarray(lever_b_m, float))
+    c = c + lever_term
     ba = np.asarray(accel_bias_hat_m_per_s2, float)
-    pre = [WheelPreintegration(float(tau[k]), A[k], B[k], c[k], c_H_ba[k], ba[k].copy()) for k in range(K)]
+    pre = [WheelPreintegration(float(tau[k]), A[k], B[k], c[k], c_H_ba[k], ba[k].copy(), lever_term[k], dR[k])
+           for k in range(K)]
     track = DeltaTrack(tr_tau, tr_R, tr_v, tr_p) if keep_track else None
     return pre, track
 
@@ -201,6 +208,20 @@ def nonholonomic_error_and_jacobians(R_nb: np.ndarray, v_n: np.ndarray, b_a: np.
     return e, e_H_pose, e_H_v, e_H_bias, e_H_cal
 
 
+def body_nonholonomic_error_and_jacobians(R_nb: np.ndarray, v_n: np.ndarray, b_a: np.ndarray,
+                                          pre: WheelPreintegration, g_n: np.ndarray):
+    """Non-holonomic constraint on the IMU point in the body frame (the probe's body x
+    follows the pipe, as in graphmap.sim): e (2,) = [e_y, e_z] . (w - lever_term), and
+    e_H_pose (2x6), e_H_v (2x3), e_H_bias (2x6)."""
+    w, w_H_rot, w_H_v, w_H_ba = wheel_displacement(R_nb, v_n, b_a, pre, g_n)
+    e = (w - pre.lever_term)[1:]
+    e_H_pose = np.zeros((2, 6))
+    e_H_pose[:, :3] = w_H_rot[1:]
+    e_H_bias = np.zeros((2, 6))
+    e_H_bias[:, :3] = w_H_ba[1:]
+    return e, e_H_pose, w_H_v[1:], e_H_bias
+
+
 # --- gtsam wrappers --------------------------------------------------------------------
 def _unpack(values: gtsam.Values, keys):
     pose = values.atPose3(keys[0])
@@ -238,6 +259,24 @@ def nonholonomic_factor(pose_key: int, vel_key: int, bias_key: int, cal_key: int
         e, *J = nonholonomic_error_and_jacobians(R, v, b_a, cal, pre, g_n)
         if H is not None:
             for i in range(4):
+                H[i] = J[i]
+        return e
+
+    return gtsam.CustomFactor(noise, keys, error)
+
+
+def body_nonholonomic_factor(pose_key: int, vel_key: int, bias_key: int, pre: WheelPreintegration,
+                             g_n: np.ndarray, noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
+    """CustomFactor: the IMU point's sideways/vertical body-frame displacement over ``pre`` is zero."""
+    keys = [pose_key, vel_key, bias_key]
+    g_n = np.asarray(g_n, float)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H):
+        pose = values.atPose3(keys[0])
+        e, *J = body_nonholonomic_error_and_jacobians(pose.rotation().matrix(), values.atVector(keys[1]),
+                                                      values.atConstantBias(keys[2]).accelerometer(), pre, g_n)
+        if H is not None:
+            for i in range(3):
                 H[i] = J[i]
         return e
 

@@ -9,6 +9,8 @@ import pytest
 from graphmap.factors._so3 import exp_so3
 from graphmap.factors.odometer import (
     WheelPreintegration,
+    body_nonholonomic_error_and_jacobians,
+    body_nonholonomic_factor,
     distance_error_and_jacobians,
     distance_factor,
     nonholonomic_error_and_jacobians,
@@ -23,7 +25,8 @@ def _random_pre(rng) -> WheelPreintegration:
     return WheelPreintegration(1.0, np.eye(3) + 0.05 * rng.standard_normal((3, 3)),
                                0.5 * np.eye(3) + 0.02 * rng.standard_normal((3, 3)),
                                0.1 * rng.standard_normal(3), -0.5 * np.eye(3) + 0.01 * rng.standard_normal((3, 3)),
-                               1e-3 * rng.standard_normal(3))
+                               1e-3 * rng.standard_normal(3), 0.01 * rng.standard_normal(3),
+                               exp_so3(0.1 * rng.standard_normal(3)))
 
 
 def _state(rng):
@@ -177,3 +180,25 @@ def test_custom_factors_linearize_to_the_pure_functions():
         np.testing.assert_allclose(A, np.hstack(H), atol=1e-12)
         np.testing.assert_allclose(b, -e, atol=1e-12)
         assert factor.error(values) == pytest.approx(0.5 * float(e @ e))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_body_nonholonomic_jacobians_match_numerical(seed):
+    rng = np.random.default_rng(200 + seed)
+    pre = _random_pre(rng)
+    R, _, v, b_a, cal = _state(rng)
+
+    def fun(R_, v_, b_, c_):
+        return body_nonholonomic_error_and_jacobians(R_, v_, b_, pre, G_N)[0]
+
+    _, *H = body_nonholonomic_error_and_jacobians(R, v, b_a, pre, G_N)
+    num = _numerical(fun, R, v, b_a, cal)
+    for analytic, numeric in zip(H, num[:3]):
+        np.testing.assert_allclose(analytic, numeric, atol=1e-7, rtol=1e-6)
+    np.testing.assert_array_equal(num[3], 0.0)  # no calibration dependence
+    values = gtsam.Values()
+    values.insert(1, gtsam.Pose3(gtsam.Rot3(R), np.zeros(3)))
+    values.insert(2, v)
+    values.insert(3, gtsam.imuBias.ConstantBias(b_a, np.zeros(3)))
+    A, b = body_nonholonomic_factor(1, 2, 3, pre, G_N, gtsam.noiseModel.Unit.Create(2)).linearize(values).jacobian()
+    np.testing.assert_allclose(A, np.hstack(H), atol=1e-12)

@@ -1,0 +1,160 @@
+"""Options of the factor-graph smoother (``GraphOptions``): every field documented,
+units in the names. ``GraphOptions.from_dict`` reads them from a config mapping
+and rejects unknown keys."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+
+from graphmap.errors import InputError
+from graphmap.solvers.lm import LMSettings
+
+KERNELS = ("none", "huber", "tukey")
+DEG = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class GraphOptions:
+    # --- keyframes and output ------------------------------------------------------
+    keyframe_interval_s: float = 1.0
+    """Time between keyframes (rounded to whole IMU samples). Each keyframe carries
+    pose, velocity and IMU bias; IMU and odometer factors span one interval. 1 s
+    (measured: as accurate as 0.5 s, 2x faster; see scripts/benchmark_fg.py)."""
+    output_interval_s: float = 0.01
+    """Spacing of the output epochs; 0.01 = every IMU sample at 100 Hz. Between
+    keyframes the state is predicted with the IMU from the keyframe before."""
+
+    # --- odometer ------------------------------------------------------------------
+    odometer_kernel: str = "tukey"
+    """Robust kernel of the distance-increment factors: none, huber or tukey
+    (``noiseModel.Robust``, Scalar reweighting). Tukey rejects a slip outright; Huber
+    only caps its influence (a 6 s slip then leaks into the scale)."""
+    odometer_kernel_threshold: float = 4.685
+    """Kernel threshold in sigmas of the whitened residual (Tukey c; Huber k)."""
+    warm_start_kernel: str = "huber"
+    """Kernel of a first, convex solve whose result starts the final one (none: skip
+    it). Tukey's loss is flat beyond c, so it needs a start near the answer."""
+    warm_start_kernel_threshold: float = 1.345
+    odometer_quantisation: bool = True
+    """Add the pulse quantisation to the distance sigma: a count is the floor of the
+    travelled distance over metres_per_pulse, so an increment between two read-outs
+    errs by the difference of two uniform [0, 1) pulse fractions, variance mpp^2 / 6."""
+    odometer_distance_noise_m_per_rts: float | None = None
+    """White wheel-distance noise density [m / sqrt(s)]: adds density^2 * interval
+    to the distance variance. None: run.yaml odometer.velocity_noise_m_per_s x
+    sqrt(0.01 s) (that noise white at 100 Hz)."""
+    nonholonomic_sigma_m_per_s: float = 0.01
+    """Sideways / vertical velocity of the wheel contact in the odometer frame
+    (1-sigma, a probe centred in a pipe); the displacement sigma over an interval
+    is this x the interval."""
+    nonholonomic_frame: str = "body"
+    """Which motion has no sideways/vertical component: "body" - the IMU point along
+    body x (graphmap.sim: the body follows the pipe tangent, the odometer axis is
+    the mount-rotated x_o); "odometer" - the wheel contact point along x_o (the
+    thesis' vehicle-frame model; makes the mount angles observable)."""
+    nonholonomic_kernel: str = "huber"
+    nonholonomic_kernel_threshold: float = 3.0
+
+    # --- calibration prior ------------------------------------------------------------
+    scale_error_sigma: float = 0.005
+    """1-sigma of the odometer scale error k about run.yaml odometer.scale_error (the
+    known calibration): a baseline calibration over ~30 m with 0.043 m pulses is good
+    to ~0.2 %; 0.5 % lets the data decide."""
+    mount_pitch_sigma_rad: float = 1.0 * DEG
+    mount_heading_sigma_rad: float = 1.0 * DEG
+
+    # --- IMU ---------------------------------------------------------------------------
+    bias_random_walk_scale: float = 1.0
+    """Multiplies the bias random-walk densities derived from run.yaml: a first-order
+    Gauss-Markov bias of stationary sigma s and correlation time tau is driven by
+    white noise of density s sqrt(2 / tau); used as a random walk of that density."""
+    imu_integration_sigma_m_per_s_rthz: float = 1e-4
+    """gtsam's integration uncertainty (continuous-time, position)."""
+    accel_bias_prior_sigma_m_per_s2: float = 0.01
+    """Prior on the first keyframe's accelerometer bias (zero mean). Loose: run.yaml
+    gives the in-run instability, not the turn-on bias; the still periods observe it."""
+    gyro_bias_prior_sigma_rad_per_s: float = 0.1 * DEG
+    """Prior on the first gyro bias, about the coarse-alignment estimate (loose;
+    the still periods re-observe it)."""
+    attitude_prior_sigma_scale: float = 10.0
+    """First-keyframe attitude prior: coarse-alignment level / heading sigmas times
+    this (weak: the same data observe them inside the graph). <= 0 disables it."""
+
+    # --- still periods and GNSS ----------------------------------------------------------
+    stationary_margin_s: float = 0.5
+    """Keyframes closer than this to either end of a still window get no still factors."""
+    zero_velocity_sigma_m_per_s: float = 1e-3
+    no_motion_sigma_rad: float = 1e-4
+    """No-motion factor between consecutive still keyframes: rotation sigma."""
+    no_motion_sigma_m: float = 1e-3
+    """... and translation sigma."""
+
+    # --- uncertainty and solver ---------------------------------------------------------
+    marginals: bool = True
+    """Compute marginal covariances (sigma_p_n_m, calibration sigmas)."""
+    lm_max_iterations: int = 50
+    lm_lambda_initial: float = 1e-4
+    lm_lambda_factor: float = 10.0
+    lm_lambda_min: float = 1e-8
+    lm_lambda_max: float = 1e8
+    lm_relative_error_tol: float = 1e-6
+    lm_absolute_error_tol: float = 1e-4
+
+    def __post_init__(self) -> None:
+        for name in ("odometer_kernel", "warm_start_kernel", "nonholonomic_kernel"):
+            if getattr(self, name) not in KERNELS:
+                raise ValueError(f"{name}: {getattr(self, name)!r} is not one of {', '.join(KERNELS)}")
+        if self.nonholonomic_frame not in ("body", "odometer"):
+            raise ValueError(f"nonholonomic_frame: {self.nonholonomic_frame!r} is not body or odometer")
+        if not self.keyframe_interval_s > 0:
+            raise ValueError("keyframe_interval_s must be positive")
+        if not self.output_interval_s > 0:
+            raise ValueError("output_interval_s must be positive")
+
+    def lm_settings(self) -> LMSettings:
+        return LMSettings(max_iterations=self.lm_max_iterations, lambda_initial=self.lm_lambda_initial,
+                          lambda_factor=self.lm_lambda_factor, lambda_min=self.lm_lambda_min,
+                          lambda_max=self.lm_lambda_max, relative_error_tol=self.lm_relative_error_tol,
+                          absolute_error_tol=self.lm_absolute_error_tol)
+
+    def with_(self, **changes) -> "GraphOptions":
+        return replace(self, **changes)
+
+    @classmethod
+    def from_dict(cls, d: dict | None, path: str | Path | None = None) -> "GraphOptions":
+        """Options from a mapping (e.g. the ``fg`` section of a config file). Unknown keys
+        and ill-typed values raise ``InputError`` naming ``path``."""
+        d = dict(d or {})
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(d) - set(known))
+        if unknown:
+            raise InputError(path, None, f"unknown factor-graph option(s): {', '.join(unknown)}"
+                             f" (known: {', '.join(sorted(known))})")
+        kwargs = {}
+        for key, value in d.items():
+            default = getattr(cls, key)
+            try:
+                if isinstance(default, bool):
+                    if not isinstance(value, bool):
+                        raise TypeError("expected true or false")
+                elif isinstance(default, int):
+                    if isinstance(value, bool) or int(value) != value:
+                        raise TypeError("expected an integer")
+                    value = int(value)
+                elif isinstance(default, float) or default is None:
+                    if value is not None:
+                        if isinstance(value, bool):
+                            raise TypeError("expected a number")
+                        value = float(value)
+                elif isinstance(default, str):
+                    if not isinstance(value, str):
+                        raise TypeError("expected a string")
+            except (TypeError, ValueError) as exc:
+                raise InputError(path, None, f"option {key}: {value!r}: {exc}") from None
+            kwargs[key] = value
+        try:
+            return cls(**kwargs)
+        except ValueError as exc:
+            raise InputError(path, None, str(exc)) from None
