@@ -23,9 +23,13 @@ Chainage and resampling of the centreline (``centreline``)
     Chainage is the cumulative 3-D arc length of the estimated IMU track from
     the first epoch. The estimate's epochs are kept in time order (t strictly
     increasing), except that an epoch is dropped when it lies less than
-    ``MIN_STEP_M`` (5 mm) from the last kept point: this removes the repeated
+    ``MIN_STEP_M`` (2 cm) from the last kept point: this removes the repeated
     points while the probe stands still, so position jitter during a still
-    period adds neither rows nor chainage. Where two kept points are more than
+    period adds neither rows nor chainage, and epoch-to-epoch noise of a rough
+    (filtered) track inflates the chainage far less than at the IMU rate (arc
+    length is measured over chords of at least 2 cm; on the thesis's
+    0.3 m/s pull at 100 Hz that keeps about every seventh epoch, and cuts a
+    bend of 1 m radius by under 1 µm per chord). Where two kept points are more than
     ``MAX_STEP_M`` (0.1 m) apart, points are inserted by linear interpolation
     (position, time, sigma), so the output has a point at least every 0.1 m.
     A run that goes out and back (A -> B -> A) therefore has a chainage of
@@ -51,7 +55,7 @@ from graphmap.rundata import Run
 
 log = logging.getLogger(__name__)
 
-MIN_STEP_M = 0.005  # centreline: drop epochs closer than this to the last kept point
+MIN_STEP_M = 0.02  # centreline: drop epochs closer than this to the last kept point
 MAX_STEP_M = 0.1  # centreline: insert points so consecutive ones are at most this far apart
 SLIP_WEIGHT_THRESHOLD = 0.5  # robust weight below which an odometer measurement counts as rejected
 REFERENCE_METHOD = "ekf-lc"  # improvements are reported against the loosely coupled EKF

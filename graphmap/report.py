@@ -126,7 +126,8 @@ def _summary(run: Run, est: TrajectoryEstimate, cl: Centreline, m: Metrics | Non
             ok = worst <= limit
             return f'<span class="{"ok" if ok else "bad"}">{"met" if ok else "not met"}</span>'
 
-        rows.append(("Accuracy (largest error at the " + es.basis + ")",
+        where = {"markers": "rope marks", "trajectory": "truth trajectory"}.get(es.basis, es.basis)
+        rows.append((f"Accuracy (largest error at the {where})",
                      _e(f"horizontal {es.max_horizontal_m:.3f} m ({es.max_horizontal_pct:.2f} % of length), "
                         f"height {es.max_height_m:.3f} m ({es.max_height_pct:.2f} % of length)")))
         rows.append(("Requirements",
