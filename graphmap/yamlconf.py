@@ -88,6 +88,12 @@ class Section:
             raise self.error(key, "expected a mapping")
         return node
 
+    def plain(self) -> dict[str, Any]:
+        """The remaining keys as plain Python values (consumes them)."""
+        out = {k: _plain(v) for k, v in self.values.items()}
+        self.values.clear()
+        return out
+
     def finish(self) -> None:
         for key in self.values:
             raise self.error(key, "unknown key")
@@ -104,6 +110,8 @@ class Items:
 def _plain(value: Any) -> Any:
     if isinstance(value, Items):
         return [_plain(v) for v in value.values]
+    if isinstance(value, Section):
+        return {k: _plain(v) for k, v in value.values.items()}
     return value
 
 

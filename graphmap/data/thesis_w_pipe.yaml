@@ -1,0 +1,1 @@
+../../configs/thesis_w_pipe.yaml

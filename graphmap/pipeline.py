@@ -1,0 +1,155 @@
+"""The library API behind the command line: simulate, estimate, compare, demo.
+Scripts call these too; the CLI only parses arguments and reports.
+
+Estimator options come from an optional YAML file (``--config``; commented
+example: configs/estimators.yaml) with one section per estimator family:
+``fg`` (graphmap.graph.GraphOptions), ``ekf`` (graphmap.ekf.EkfOptions).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from graphmap import ekf, graph
+from graphmap.ekf.options import EkfOptions
+from graphmap.evaluate import centreline, comparison_table, metrics
+from graphmap.graph.options import GraphOptions
+from graphmap.io import atomic_directory, atomic_write_text, load_run, write_run
+from graphmap.outputs import write_method_outputs
+from graphmap.results import TrajectoryEstimate
+from graphmap.rundata import Run
+from graphmap.sim import load_sim_config, simulate
+from graphmap.yamlconf import read_yaml_file
+
+log = logging.getLogger(__name__)
+
+FG_METHODS = ("fg-batch",)
+METHODS = FG_METHODS + tuple(ekf.METHODS)
+DEFAULT_METHOD = "fg-batch"
+DEMO_CONFIG = Path(__file__).resolve().parent / "data" / "thesis_w_pipe.yaml"
+DEMO_SEED = 1
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Options of every estimator family (defaults when no file is given)."""
+
+    fg: GraphOptions = GraphOptions()
+    ekf: EkfOptions = EkfOptions()
+    source: str | None = None  # the file they came from
+
+    def resolved(self) -> dict:
+        """Plain dict of every option in force, for the outputs' resolved configuration."""
+        return {"source": self.source, "fg": _plain(dataclasses.asdict(self.fg)),
+                "ekf": _plain(dataclasses.asdict(self.ekf))}
+
+
+def _plain(x):
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
+def load_estimator_config(path: str | Path | None) -> EstimatorConfig:
+    if path is None:
+        return EstimatorConfig()
+    root = read_yaml_file(path)
+    fg = root.section("fg", required=False)
+    ek = root.section("ekf", required=False)
+    root.finish()
+    return EstimatorConfig(GraphOptions.from_dict(fg.plain() if fg else None, path),
+                           EkfOptions.from_dict(ek.plain() if ek else None, path), str(path))
+
+
+def estimate(run: Run, method: str = DEFAULT_METHOD, config: EstimatorConfig | None = None) -> TrajectoryEstimate:
+    """Run one method on one run."""
+    config = config or EstimatorConfig()
+    if method == "fg-batch":
+        return graph.estimate(run, config.fg)
+    if method in ekf.METHODS:
+        return ekf.estimate(run, method, config.ekf)
+    raise ValueError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
+
+
+def _resolved(run: Run, method: str, config: EstimatorConfig) -> dict:
+    return {"method": method, "run": str(run.directory) if run.directory else run.config.name,
+            "estimators": config.resolved()}
+
+
+def run_method(run_dir: str | Path, out_dir: str | Path, method: str = DEFAULT_METHOD,
+               config_path: str | Path | None = None) -> TrajectoryEstimate:
+    """graphmap run: load, estimate, write every deliverable to out_dir (atomically)."""
+    config = load_estimator_config(config_path)
+    run = load_run(run_dir)
+    est = estimate(run, method, config)
+    write_method_outputs(out_dir, run, est, _resolved(run, method, config))
+    return est
+
+
+@dataclass(frozen=True)
+class Comparison:
+    estimates: tuple[TrajectoryEstimate, ...]
+    table_markdown: str
+    table_csv: str
+
+
+def compare(run_dir: str | Path, out_dir: str | Path, methods: tuple[str, ...] = METHODS,
+            config_path: str | Path | None = None, progress=None) -> Comparison:
+    """graphmap compare: every method on one run; comparison.md/.csv and figures at the
+    top of out_dir, each method's deliverables in out_dir/<method>/."""
+    from graphmap.plots import comparison_figures  # matplotlib only here
+
+    config = load_estimator_config(config_path)
+    run = load_run(run_dir)
+    estimates = []
+    for i, method in enumerate(methods):
+        if progress:
+            progress(f"[{i + 1}/{len(methods)}] {method}")
+        estimates.append(estimate(run, method, config))
+    rows = [(e.method, metrics(e, run)) for e in estimates]
+    md, csv = comparison_table(rows)
+    with atomic_directory(out_dir) as tmp:
+        for e in estimates:
+            write_method_outputs(tmp / e.method, run, e, _resolved(run, e.method, config))
+        atomic_write_text(tmp / "comparison.md", md)
+        atomic_write_text(tmp / "comparison.csv", csv)
+        comparison_figures(tmp, run, estimates)
+    return Comparison(tuple(estimates), md, csv)
+
+
+def simulate_to_dir(config_path: str | Path, out_dir: str | Path, seed: int = 0, ideal: bool = False,
+                    overwrite: bool = False) -> list[Path]:
+    """graphmap simulate: one run directory per pass. With a return pass, out_dir holds
+    the A->B run and a sibling ``<out_dir>-return`` the B->A run."""
+    result = simulate(load_sim_config(config_path), seed=seed, ideal=ideal)
+    out = Path(out_dir)
+    paths = [write_run(result.forward, out, overwrite=overwrite)]
+    if result.backward is not None:
+        paths.append(write_run(result.backward, out.with_name(out.name + "-return"), overwrite=overwrite))
+    return paths
+
+
+def demo(out_dir: str | Path = "graphmap-demo", progress=print) -> Comparison:
+    """graphmap demo: simulate the reference pipe (seed 1), estimate it with every
+    method, write results and figures to out_dir."""
+    out = Path(out_dir)
+    t0 = time.perf_counter()
+    progress(f"simulating the thesis W pipe (seed {DEMO_SEED}) into {out / 'run'}")
+    runs = simulate_to_dir(DEMO_CONFIG, out / "run", seed=DEMO_SEED, overwrite=True)
+    progress("estimating with every method")
+    comp = compare(runs[0], out / "results", progress=progress)
+    progress(comp.table_markdown)
+    progress(f"done in {time.perf_counter() - t0:.1f} s: open {out / 'results' / 'fg-batch' / 'report.html'}")
+    return comp
