@@ -6,7 +6,9 @@ test_outputs.py and test_report.py too.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,10 +18,11 @@ from graphmap.config import (GnssConfig, ImuModel, OdometerModel, OutputConfig, 
 from graphmap.evaluate import (MAX_STEP_M, Metrics, arc_length, centreline, comparison_table,
                                improvement_pct, metrics, metrics_to_dict, nearest_on_polyline,
                                slip_intervals)
-from graphmap.geodesy import LocalFrame, enu_to_ned, project
+from graphmap.geodesy import LocalFrame, enu_to_ned, ned_to_enu, project
 from graphmap.results import OdometerCalibration, RobustWeights, TrajectoryEstimate
 from graphmap.rundata import (GnssFix, ImuData, Markers, OdometerData, Run, SimulationTruth,
                               TruthCentreline, TruthTrajectory)
+from graphmap.sim import load_sim_config, simulate
 
 SITE = (29.8030475, 121.5567167, 35.05)  # thesis Ningbo roof
 FRAME = LocalFrame(*SITE)
@@ -326,3 +329,36 @@ def test_comparison_table_without_reference_has_blank_improvements():
     cells = dict(zip(header.split(","), row.split(",")))
     assert cells["horizontal_improvement_pct"] == "" and cells["n_rms_m"] == "0.1"
     assert "reference method 'ekf-lc'" in md
+
+
+def test_consistency_near_one_for_gaussian_errors_of_stated_sigma():
+    run = make_run()
+    t = sample_track(w_track())[0]
+    sigma = np.array([0.05, 0.08, 0.02])
+    noise = np.random.default_rng(7).normal(0.0, 1.0, (len(t), 3)) * sigma
+    est = make_estimate(run, extra_p=noise)
+    est = dataclasses.replace(est, sigma_p_n_m=np.tile(sigma, (len(t), 1)))
+    c = metrics(est, run).consistency
+    assert c.count == len(t)
+    for v in (c.east, c.north, c.up):  # 1500 samples: sampling sd of the RMS about 0.018
+        assert abs(v - 1.0) < 0.06
+
+
+def test_simulated_truth_as_estimate_has_no_error():
+    cfg = Path(__file__).resolve().parents[1] / "configs" / "thesis_w_pipe.yaml"
+    run = simulate(load_sim_config(cfg), seed=1).forward
+    tt = run.truth_trajectory
+    f = run.fix("entry")
+    frame = LocalFrame(f.lat_deg, f.lon_deg, f.h_m)
+    p = frame.geodetic_to_enu(tt.lat_deg, tt.lon_deg, tt.h_m)
+    est = TrajectoryEstimate("truth", frame, tt.t_s, p, ned_to_enu(tt.v_ned_m_per_s),
+                             np.repeat(np.eye(3)[None], len(p), axis=0))
+    m = metrics(est, run)
+    assert m.markers.count == len(run.markers.t_s)
+    assert m.markers.max_horizontal_m < TOL and m.trajectory.max_horizontal_m < TOL
+    # the markers' chainage and truth.csv agree with the trajectory at the marker times
+    m2 = metrics(est, dataclasses.replace(run, truth_trajectory=None))
+    assert m2.markers.max_horizontal_m < 1e-4 and m2.markers.max_height_m < 1e-4
+    # the IMU between the wheel sets cuts the joints' corners by at most a couple of cm
+    assert m.cross_track.horizontal_max_m < 0.02
+    assert abs(centreline(est).length_m - m.pipe_length_m) < 0.05

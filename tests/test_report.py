@@ -9,7 +9,6 @@ import re
 from html.parser import HTMLParser
 
 import numpy as np
-import pytest
 
 from graphmap.evaluate import centreline, metrics
 from graphmap.outputs import write_method_outputs
