@@ -890,8 +890,8 @@ def atomic_write_text(path: str | Path, text: str, encoding: str = "utf-8") -> P
 
 
 def _refuse_existing(path: Path) -> None:
-    raise FileExistsError(f"{path} already exists; pass overwrite=True to replace it "
-                          f"(or choose another output directory)")
+    raise FileExistsError(f"{path} already exists; remove it, or overwrite it (overwrite=True, --overwrite on the command line) "
+                          f"or choose another directory")
 
 
 @contextlib.contextmanager
@@ -905,6 +905,7 @@ def atomic_directory(path: str | Path, overwrite: bool = True) -> Iterator[Path]
         _refuse_existing(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
+    tmp.chmod(0o755)  # mkdtemp makes it private; the result is an ordinary directory
     try:
         yield tmp
     except BaseException:

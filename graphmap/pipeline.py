@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 
-from graphmap import ekf, graph
 from graphmap.ekf.options import EkfOptions
 from graphmap.evaluate import centreline, comparison_table, metrics
 from graphmap.graph.options import GraphOptions
@@ -30,7 +29,8 @@ from graphmap.yamlconf import read_yaml_file
 log = logging.getLogger(__name__)
 
 FG_METHODS = ("fg-batch",)
-METHODS = FG_METHODS + tuple(ekf.METHODS)
+EKF_METHODS = ("ekf-lc", "ekf-lc-scale", "ekf-tc", "ekf-tc-robust", "ekf-tc-robust-fb")
+METHODS = FG_METHODS + EKF_METHODS
 DEFAULT_METHOD = "fg-batch"
 DEMO_CONFIG = Path(__file__).resolve().parent / "data" / "thesis_w_pipe.yaml"
 DEMO_SEED = 1
@@ -77,8 +77,12 @@ def estimate(run: Run, method: str = DEFAULT_METHOD, config: EstimatorConfig | N
     """Run one method on one run."""
     config = config or EstimatorConfig()
     if method == "fg-batch":
+        from graphmap import graph  # gtsam is imported only when a graph method runs
+
         return graph.estimate(run, config.fg)
-    if method in ekf.METHODS:
+    if method in EKF_METHODS:
+        from graphmap import ekf
+
         return ekf.estimate(run, method, config.ekf)
     raise ValueError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
 
