@@ -1,0 +1,387 @@
+"""The driver: forward and backward closed-loop error-state EKFs, and their
+combination. Short functions over the pure pieces in ``mechanisation``,
+``model`` and ``kalman``.
+
+One filter pass (``run_filter``) walks the IMU in update intervals
+(``EkfOptions.update_interval_s``, 1 s): mechanise the interval at the IMU rate
+(vectorised), propagate the covariance in sub-steps of
+``covariance_interval_s``, then at the interval's end apply a ZUPT (inside a
+still window) or the odometer update (elsewhere), then any GNSS fix that is
+due, feeding each correction back into the nominal state.
+
+The backward pass is the same code on the time-reversed run (``reverse_setup``;
+see ``graphmap.ekf.mechanisation`` for why reversed time is the same
+mechanisation with negated gyro readings, Earth rate and velocity).
+
+Forward-backward combination (``combine``): a two-filter smoother
+(Fraser-Potter). At each IMU epoch the forward estimate (entry fix + data
+before t, and the exit fix once reached) and the backward estimate (exit fix +
+data after t) are fused by their covariances over the navigation error states
+[attitude, velocity, position]. Chosen over an RTS smoother because the
+backward filter is the forward code run on reversed data (no per-step
+transition matrices and linearisation points to store and replay through the
+closed-loop resets), because each direction rejects the slip with its own IGG
+weights on independent predictions, and because it is what the thesis
+describes (Section 6.3, "forward and backward Kalman filter"). Fusing the full
+9-state (not positions alone) keeps the position-heading correlation: the two
+filters' heading errors show up with opposite lever (distance from their
+starting fix) and the fusion solves for them. Approximations: the two passes
+share the bias priors and the coarse heading seed (counted twice), and the
+fusion is linear about the forward estimate.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from graphmap.ekf import kalman, model
+from graphmap.ekf.mechanisation import (EarthModel, NavBlock, NavState, gravity_ned, matrix_to_rotvec,
+                                        propagate, radii_of_curvature_m, rotvec_to_matrix)
+from graphmap.ekf.model import ATT, BA, BG, MOUNT, POS, VEL
+from graphmap.ekf.options import EkfOptions
+
+log = logging.getLogger(__name__)
+
+N_FUSED = 9  # attitude, velocity, position
+
+
+@dataclass(frozen=True)
+class GnssUpdate:
+    """A GNSS fix of the GNSS point, and when the filter may use it."""
+
+    name: str
+    t_apply_s: float  # first update epoch at or after this time uses the fix
+    lat_rad: float
+    lon_rad: float
+    h_m: float
+    sigma_ned_m: np.ndarray  # (3,)
+
+
+@dataclass(frozen=True)
+class FilterSetup:
+    """Everything one filter pass needs, in its own time direction."""
+
+    t_s: np.ndarray  # (N,) IMU epochs, increasing
+    omega_b_rad_per_s: np.ndarray  # (N, 3) raw readings (biases are estimated)
+    f_b_m_per_s2: np.ndarray  # (N, 3)
+    odo_t_s: np.ndarray  # (M,) increasing
+    odo_distance_m: np.ndarray  # (M,) wheel distance, scale-corrected as the method says
+    speed_sign: float  # +1 forward; -1 backward (the probe moves along -x in reversed time)
+    zupt_windows_s: tuple[tuple[float, float], ...]  # where ZUPTs replace odometer updates
+    gnss: tuple[GnssUpdate, ...]
+    start: NavState
+    gyro_bias_b_rad_per_s: np.ndarray
+    accel_bias_b_m_per_s2: np.ndarray
+    P0: np.ndarray
+    n_states: int  # 15 (loosely coupled) or 17 (mount pitch and heading)
+    robust: bool
+    odo_lever_b_m: np.ndarray
+    gnss_lever_b_m: np.ndarray
+    q_psd: np.ndarray  # continuous process-noise PSD diagonal
+    bias_tau_s: float
+    odo_noise_m_per_s: float
+    options: EkfOptions
+    earth: EarthModel = EarthModel()
+
+
+@dataclass(frozen=True)
+class FilterOutput:
+    """One pass: nominal states at every IMU epoch from the start, covariances at the
+    covariance epochs, and the odometer updates' robust weights."""
+
+    t_s: np.ndarray  # (K,)
+    lat_rad: np.ndarray
+    lon_rad: np.ndarray
+    h_m: np.ndarray
+    v_ned_m_per_s: np.ndarray  # (K, 3)
+    R_ned_b: np.ndarray  # (K, 3, 3)
+    cov_t_s: np.ndarray  # (C,)
+    P_nav: np.ndarray  # (C, 9, 9) covariance of [psi, dv, dp]
+    odo_t_s: np.ndarray  # (U,) centre of each odometer update interval
+    odo_weight: np.ndarray  # (U,) IGG weight of the along-track component (1: not robust)
+    odo_standardised_residual: np.ndarray  # (U, 3)
+    mount_rad: np.ndarray  # (2,) final mount pitch, heading
+    mount_sigma_rad: np.ndarray  # (2,)
+    gyro_bias_b_rad_per_s: np.ndarray  # final
+    accel_bias_b_m_per_s2: np.ndarray  # final
+
+
+# --- the mutable state of one pass --------------------------------------------------
+@dataclass
+class _State:
+    nav: NavState
+    b_a: np.ndarray
+    b_g: np.ndarray
+    mount: np.ndarray
+    P: np.ndarray
+
+    def correct(self, dx: np.ndarray) -> None:
+        """Feed an error-state estimate back (model.py's sign conventions)."""
+        n = self.nav
+        r_n, r_e = radii_of_curvature_m(n.lat_rad)
+        dp = dx[POS]
+        self.nav = NavState(n.t_s, n.lat_rad - dp[0] / (r_n + n.h_m),
+                            n.lon_rad - dp[1] / ((r_e + n.h_m) * np.cos(n.lat_rad)), n.h_m + dp[2],
+                            n.v_ned_m_per_s - dx[VEL], rotvec_to_matrix(-dx[ATT]) @ n.R_ned_b)
+        self.b_a = self.b_a + dx[BA]
+        self.b_g = self.b_g + dx[BG]
+        if len(dx) > model.N_NAV:
+            self.mount = self.mount + dx[MOUNT]
+
+
+@dataclass
+class _Recorder:
+    t: list = field(default_factory=list)
+    lat: list = field(default_factory=list)
+    lon: list = field(default_factory=list)
+    h: list = field(default_factory=list)
+    v: list = field(default_factory=list)
+    R: list = field(default_factory=list)
+    cov_t: list = field(default_factory=list)
+    P: list = field(default_factory=list)
+    odo_t: list = field(default_factory=list)
+    odo_w: list = field(default_factory=list)
+    odo_z: list = field(default_factory=list)
+
+    def nav(self, s: NavState) -> None:
+        self.t.append(np.array([s.t_s]))
+        self.lat.append(np.array([s.lat_rad]))
+        self.lon.append(np.array([s.lon_rad]))
+        self.h.append(np.array([s.h_m]))
+        self.v.append(s.v_ned_m_per_s[None])
+        self.R.append(s.R_ned_b[None])
+
+    def block(self, b: NavBlock) -> None:
+        """All but the last sample (the interval's end is recorded after its updates)."""
+        self.t.append(b.t_s[:-1])
+        self.lat.append(b.lat_rad[:-1])
+        self.lon.append(b.lon_rad[:-1])
+        self.h.append(b.h_m[:-1])
+        self.v.append(b.v_ned_m_per_s[:-1])
+        self.R.append(b.R_ned_b[:-1])
+
+    def covariance(self, t_s: float, P: np.ndarray) -> None:
+        self.cov_t.append(t_s)
+        self.P.append(P[:N_FUSED, :N_FUSED].copy())
+
+    def finish(self, st: _State) -> FilterOutput:
+        n = len(st.P)
+        mount_sigma = np.sqrt(np.diag(st.P)[MOUNT]) if n > model.N_NAV else np.zeros(2)
+        return FilterOutput(
+            np.concatenate(self.t), np.concatenate(self.lat), np.concatenate(self.lon),
+            np.concatenate(self.h), np.concatenate(self.v), np.concatenate(self.R),
+            np.array(self.cov_t), np.array(self.P), np.array(self.odo_t), np.array(self.odo_w),
+            np.array(self.odo_z).reshape(-1, 3), st.mount.copy(), mount_sigma, st.b_g.copy(), st.b_a.copy())
+
+
+# --- one pass --------------------------------------------------------------------------
+def run_filter(setup: FilterSetup) -> FilterOutput:
+    """Run one closed-loop EKF pass from ``setup.start`` to the end of the data."""
+    t = setup.t_s
+    dt = float(np.median(np.diff(t)))
+    n_update = max(int(round(setup.options.update_interval_s / dt)), 1)
+    n_cov = max(int(round(setup.options.covariance_interval_s / dt)), 1)
+    i = int(np.searchsorted(t, setup.start.t_s - 0.5 * dt))
+    st = _State(setup.start, setup.accel_bias_b_m_per_s2.copy(), setup.gyro_bias_b_rad_per_s.copy(),
+                np.zeros(2), setup.P0.copy())
+    rec = _Recorder()
+    pending = sorted(setup.gnss, key=lambda g: g.t_apply_s)
+    pending = _apply_due_gnss(st, setup, pending, st.nav.t_s)
+    rec.nav(st.nav)
+    rec.covariance(st.nav.t_s, st.P)
+    while i < len(t) - 1:
+        j = min(i + n_update, len(t) - 1)
+        block, F_interval = _predict(st, setup, i, j, n_cov, rec)
+        _measure(st, setup, block, F_interval, rec)
+        pending = _apply_due_gnss(st, setup, pending, st.nav.t_s)
+        rec.nav(st.nav)
+        rec.covariance(st.nav.t_s, st.P)
+        i = j
+    for g in pending:
+        log.warning("GNSS fix %r at %.1f s was never reached by the filter", g.name, g.t_apply_s)
+    return rec.finish(st)
+
+
+def _predict(st: _State, setup: FilterSetup, i: int, j: int, n_cov: int,
+             rec: _Recorder) -> tuple[NavBlock, np.ndarray]:
+    """Mechanise samples i..j and propagate the covariance in sub-steps. Returns the
+    block and the error dynamics F averaged over the interval."""
+    sl = slice(i, j + 1)
+    block = propagate(st.nav, setup.t_s[sl], setup.omega_b_rad_per_s[sl] - st.b_g,
+                      setup.f_b_m_per_s2[sl] - st.b_a, setup.earth)
+    g = gravity_ned(st.nav.lat_rad, st.nav.h_m)[2]
+    K = len(block.t_s)
+    F_sum = np.zeros_like(st.P)
+    t_prev = st.nav.t_s
+    for a in range(0, K, n_cov):
+        b = min(a + n_cov, K)
+        mid = (a + b - 1) // 2
+        F = model.system_matrix(block.R_ned_b[mid], block.f_ned_m_per_s2[a:b].mean(axis=0),
+                                block.v_ned_m_per_s[a:b].mean(axis=0), block.lat_rad[mid], block.h_m[mid],
+                                g, setup.bias_tau_s, setup.n_states, setup.earth)
+        step = float(block.t_s[b - 1] - t_prev)
+        phi, Qd = model.discretise(F, setup.q_psd, step)
+        st.P = kalman.predict_covariance(st.P, phi, Qd)
+        F_sum += F * step
+        t_prev = float(block.t_s[b - 1])
+        if b < K:
+            rec.covariance(t_prev, st.P)
+    st.nav = block.state()
+    rec.block(block)
+    return block, F_sum / max(t_prev - float(setup.t_s[i]), 1e-12)
+
+
+def _in_windows(t_s: float, windows) -> bool:
+    return any(a <= t_s <= b for a, b in windows)
+
+
+def _measure(st: _State, setup: FilterSetup, block: NavBlock, F_interval: np.ndarray,
+             rec: _Recorder) -> None:
+    """ZUPT inside a still window, otherwise the odometer update."""
+    if _in_windows(st.nav.t_s, setup.zupt_windows_s):
+        h, H = model.zupt_model(st.nav.v_ned_m_per_s, setup.n_states)
+        noise = np.full(3, setup.options.zupt_noise_m_per_s**2)
+        upd = kalman.update(st.P, H, -h, noise)
+    else:
+        upd = _odometer_update(st, setup, block, F_interval, rec)
+        if upd is None:
+            return
+    st.P = upd.P
+    st.correct(upd.dx)
+
+
+def _odometer_update(st: _State, setup: FilterSetup, block: NavBlock, F_interval: np.ndarray,
+                     rec: _Recorder) -> kalman.Update | None:
+    """Mean wheel speed over the interval (count difference / interval) against the
+    mean predicted wheel-contact velocity in the odometer frame, plus the two
+    non-holonomic constraints; IGG-weighted for the robust variants."""
+    t_a, t_b = float(block.t_s[0] - (block.t_s[1] - block.t_s[0])), float(block.t_s[-1])
+    if t_a < setup.odo_t_s[0] or t_b > setup.odo_t_s[-1]:
+        return None
+    d_a, d_b = np.interp([t_a, t_b], setup.odo_t_s, setup.odo_distance_m)
+    speed = setup.speed_sign * (d_b - d_a) / (t_b - t_a)
+    z = np.array([speed, 0.0, 0.0])
+
+    mount = tuple(st.mount) if setup.n_states > model.N_NAV else (0.0, 0.0)
+    R_bo = model.mount_rotation(*mount)[0]
+    R_T = np.swapaxes(block.R_ned_b, -1, -2)
+    omega_nb = block.omega_ib_b_rad_per_s - R_T @ block.omega_in_ned_rad_per_s
+    u_b = np.einsum("kij,kj->ki", R_T, block.v_ned_m_per_s) + np.cross(omega_nb, setup.odo_lever_b_m)
+    predicted = R_bo.T @ u_b.mean(axis=0)
+    mid = len(block.t_s) // 2
+    _, H = model.odometer_model(block.R_ned_b[mid], block.v_ned_m_per_s.mean(axis=0),
+                                block.omega_ib_b_rad_per_s.mean(axis=0), block.omega_in_ned_rad_per_s,
+                                setup.odo_lever_b_m, setup.n_states, mount)
+    # the measurement is the interval mean: relate the mid-interval error to the end's
+    H = H @ (np.eye(setup.n_states) - 0.5 * (t_b - t_a) * F_interval)
+    residual = z - predicted
+    o = setup.options
+    noise = np.array([setup.odo_noise_m_per_s**2, o.nhc_noise_m_per_s**2, o.nhc_noise_m_per_s**2])
+    weight = None
+    z_std = kalman.standardised_residuals(st.P, H, residual, noise)
+    if setup.robust:
+        weight = kalman.igg_weight(z_std, o.igg_k0, o.igg_k1, o.igg_exponent)
+    rec.odo_t.append(0.5 * (t_a + t_b))
+    rec.odo_w.append(1.0 if weight is None else float(weight[0]))
+    rec.odo_z.append(z_std)
+    return kalman.update(st.P, H, residual, noise, weight)
+
+
+def _apply_due_gnss(st: _State, setup: FilterSetup, pending: list, t_s: float) -> list:
+    """Apply the fixes whose time has come (lever-arm compensated); return the rest."""
+    rest = []
+    for g in pending:
+        if g.t_apply_s > t_s + 1e-9:
+            rest.append(g)
+            continue
+        n = st.nav
+        h, H = model.gnss_position_model(n.R_ned_b, setup.gnss_lever_b_m, setup.n_states)
+        offset = model.ned_offset_m(g.lat_rad, g.lon_rad, g.h_m, n.lat_rad, n.lon_rad, n.h_m)
+        upd = kalman.update(st.P, H, offset - h, g.sigma_ned_m**2)
+        log.debug("GNSS %s at %.2f s: residual %s m", g.name, t_s, np.round(offset - h, 3))
+        st.P = upd.P
+        st.correct(upd.dx)
+    return rest
+
+
+# --- time reversal -------------------------------------------------------------------
+def reverse_setup(setup: FilterSetup, start: NavState, gyro_bias_b_rad_per_s: np.ndarray) -> FilterSetup:
+    """The same run seen backwards in time: t -> -t, omega -> -omega, Earth rate
+    negated, wheel distance counted from the end, windows and fixes mirrored.
+    ``start`` is the backward pass's initial state in *reversed* time (velocity
+    negated) and ``gyro_bias_b_rad_per_s`` its gyro bias (the negated forward one)."""
+    t_odo = -setup.odo_t_s[::-1]
+    d = setup.odo_distance_m
+    gnss = tuple(GnssUpdate(g.name, -g.t_apply_s, g.lat_rad, g.lon_rad, g.h_m, g.sigma_ned_m)
+                 for g in setup.gnss)
+    return FilterSetup(
+        t_s=-setup.t_s[::-1], omega_b_rad_per_s=-setup.omega_b_rad_per_s[::-1],
+        f_b_m_per_s2=setup.f_b_m_per_s2[::-1], odo_t_s=t_odo, odo_distance_m=d[-1] - d[::-1],
+        speed_sign=-setup.speed_sign, zupt_windows_s=tuple((-b, -a) for a, b in reversed(setup.zupt_windows_s)),
+        gnss=gnss, start=start, gyro_bias_b_rad_per_s=gyro_bias_b_rad_per_s,
+        accel_bias_b_m_per_s2=setup.accel_bias_b_m_per_s2, P0=setup.P0, n_states=setup.n_states,
+        robust=setup.robust, odo_lever_b_m=setup.odo_lever_b_m, gnss_lever_b_m=setup.gnss_lever_b_m,
+        q_psd=setup.q_psd, bias_tau_s=setup.bias_tau_s, odo_noise_m_per_s=setup.odo_noise_m_per_s,
+        options=setup.options, earth=setup.earth.reversed())
+
+
+def unreverse_output(out: FilterOutput) -> FilterOutput:
+    """A backward pass's output in forward time (velocity and its covariance terms negated)."""
+    T = np.diag([1.0] * 3 + [-1.0] * 3 + [1.0] * 3)
+    return FilterOutput(
+        -out.t_s[::-1], out.lat_rad[::-1], out.lon_rad[::-1], out.h_m[::-1], -out.v_ned_m_per_s[::-1],
+        out.R_ned_b[::-1], -out.cov_t_s[::-1], (T @ out.P_nav @ T)[::-1], -out.odo_t_s[::-1],
+        out.odo_weight[::-1], out.odo_standardised_residual[::-1], out.mount_rad, out.mount_sigma_rad,
+        -out.gyro_bias_b_rad_per_s, out.accel_bias_b_m_per_s2)
+
+
+# --- combination -----------------------------------------------------------------------
+def covariance_at(out: FilterOutput, t_s: np.ndarray) -> np.ndarray:
+    """Navigation covariance held from the latest covariance epoch at or before each t."""
+    k = np.clip(np.searchsorted(out.cov_t_s, t_s + 1e-9, side="right") - 1, 0, len(out.cov_t_s) - 1)
+    return out.P_nav[k]
+
+
+def combine(forward: FilterOutput, backward: FilterOutput) -> tuple[FilterOutput, np.ndarray]:
+    """Two-filter (Fraser-Potter) fusion of a forward pass and an unreversed backward
+    pass at the forward pass's epochs. Where the backward pass has no estimate the
+    forward one is kept. Returns the fused output and its navigation covariances
+    at the forward epochs (K, 9, 9)."""
+    P_f = covariance_at(forward, forward.t_s)
+    t_b = backward.t_s
+    idx = np.searchsorted(t_b, forward.t_s)
+    idx_c = np.clip(idx, 0, len(t_b) - 1)
+    both = np.abs(t_b[idx_c] - forward.t_s) < 1e-6
+    k_f = np.flatnonzero(both)
+    k_b = idx_c[both]
+    P_b = covariance_at(backward, t_b[k_b])
+
+    d = np.zeros((len(k_f), N_FUSED))
+    d[:, ATT] = matrix_to_rotvec(forward.R_ned_b[k_f] @ np.swapaxes(backward.R_ned_b[k_b], -1, -2))
+    d[:, VEL] = forward.v_ned_m_per_s[k_f] - backward.v_ned_m_per_s[k_b]
+    lat_f, h_f = forward.lat_rad[k_f], forward.h_m[k_f]
+    r_n, r_e = radii_of_curvature_m(lat_f)
+    d[:, 6] = (lat_f - backward.lat_rad[k_b]) * (r_n + h_f)
+    d[:, 7] = (forward.lon_rad[k_f] - backward.lon_rad[k_b]) * (r_e + h_f) * np.cos(lat_f)
+    d[:, 8] = -(h_f - backward.h_m[k_b])
+
+    S = P_f[k_f] + P_b
+    gain = np.linalg.solve(S, P_f[k_f]).transpose(0, 2, 1)  # P_f S^-1 (S, P_f symmetric)
+    x = np.einsum("kij,kj->ki", gain, d)
+    P_s = P_f.copy()
+    P_s[k_f] = P_f[k_f] - gain @ P_f[k_f]
+
+    lat, lon, h = forward.lat_rad.copy(), forward.lon_rad.copy(), forward.h_m.copy()
+    v, R = forward.v_ned_m_per_s.copy(), forward.R_ned_b.copy()
+    R[k_f] = rotvec_to_matrix(-x[:, ATT]) @ R[k_f]
+    v[k_f] -= x[:, VEL]
+    lat[k_f] -= x[:, 6] / (r_n + h_f)
+    lon[k_f] -= x[:, 7] / ((r_e + h_f) * np.cos(lat_f))
+    h[k_f] += x[:, 8]
+    fused = FilterOutput(forward.t_s, lat, lon, h, v, R, forward.t_s, P_s, forward.odo_t_s,
+                         forward.odo_weight, forward.odo_standardised_residual, forward.mount_rad,
+                         forward.mount_sigma_rad, forward.gyro_bias_b_rad_per_s, forward.accel_bias_b_m_per_s2)
+    return fused, P_s
