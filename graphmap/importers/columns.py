@@ -182,8 +182,14 @@ def read_log(path: str | Path, spec: ImportSpec) -> LogData:
     if gaps:
         warnings.append(f"{gaps} sample intervals are longer than 1.5x the median "
                         f"({median_dt * 1e3:.3f} ms): samples were dropped")
+    if not np.isfinite(t_s).all() or not median_dt > 0:
+        raise InputError(path, None, "time values are too large to convert to seconds")
     omega = _triplet(v[:, 0:3], spec.gyro, dt, median_dt)
     f_b = _triplet(v[:, 3:6], spec.accel, dt, median_dt)
+    for arr, what in ((omega, "gyro"), (f_b, "accelerometer")):
+        bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
+        if bad.size:
+            raise InputError(path, int(ln[bad[0]]), f"{what} value too large to convert to SI units")
     imu = ImuData(t_s=t_s, omega_b_rad_per_s=omega, f_b_m_per_s2=f_b)
 
     odometer = None
