@@ -68,11 +68,21 @@ class Motion:
         base = p.length_m / p.duration_s
         v = base * w * m
         a = base * (dw * m + w * dm)
+        flat = t.ravel()
+        ordered = flat.size < 2 or bool(np.all(np.diff(flat) >= 0))
+        v, a = v.ravel(), a.ravel()
+        w_f, dw_f = np.broadcast_to(w, t.shape).ravel(), np.broadcast_to(dw, t.shape).ravel()
+        reach = 8.0 * p.jerk_width_s  # the Gaussian is < 1e-13 beyond
         for tj in p.jerk_times_s:
-            g = np.exp(-0.5 * ((t - tj) / p.jerk_width_s) ** 2)
-            v = v + p.jerk_speed_m_per_s * w * g
-            a = a + p.jerk_speed_m_per_s * (dw * g - w * g * (t - tj) / p.jerk_width_s**2)
-        return v, a
+            if ordered:
+                sel = slice(np.searchsorted(flat, tj - reach), np.searchsorted(flat, tj + reach))
+            else:
+                sel = np.abs(flat - tj) < reach
+            x = (flat[sel] - tj) / p.jerk_width_s
+            g = np.exp(-0.5 * x**2)
+            v[sel] += p.jerk_speed_m_per_s * w_f[sel] * g
+            a[sel] += p.jerk_speed_m_per_s * (dw_f[sel] * g - w_f[sel] * g * x / p.jerk_width_s)
+        return v.reshape(t.shape), a.reshape(t.shape)
 
     def chainage(self, t_s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """s, ds/dt, d2s/dt2 at times t (Hermite interpolation of the fine integral)."""
@@ -88,6 +98,11 @@ class Motion:
         s = ((2 * x**3 - 3 * x**2 + 1) * fs[i] + (x**3 - 2 * x**2 + x) * h * v0 * self._scale
              + (-2 * x**3 + 3 * x**2) * fs[i + 1] + (x**3 - x**2) * h * v1 * self._scale)
         return s, v, a
+
+    def times_at_chainage(self, s_m: np.ndarray) -> np.ndarray:
+        """First time at which each chainage is reached (during the pull)."""
+        moving = np.flatnonzero(np.diff(self._fine_s) > 0) + 1
+        return np.interp(s_m, self._fine_s[moving], self._fine_t[moving])
 
     def roll(self, t_s) -> tuple[np.ndarray, np.ndarray]:
         """Roll angle and its rate."""

@@ -135,12 +135,8 @@ def _fix(c: _Common, states: TrueStates, t_imu: np.ndarray, name: str, t_s: floa
 
 
 def _markers(motion: Motion, t0_s: float, length_m: float, spacing_m: float) -> Markers:
-    t = np.arange(0.0, motion.t_end_s, 0.001)
-    s = motion.chainage(t)[0]
     marks = np.arange(spacing_m, length_m - 1e-6, spacing_m)
-    moving = np.nonzero(np.diff(s) > 0)[0]
-    t_mark = np.interp(marks, s[moving + 1], t[moving + 1])
-    return Markers(t0_s + t_mark, marks)
+    return Markers(t0_s + motion.times_at_chainage(marks), marks)
 
 
 def _truth_centreline(frame: LocalFrame, pipe: PipeGeometry, spacing_m: float,
