@@ -232,20 +232,43 @@ def _unpack(values: gtsam.Values, keys):
 
 
 def distance_factor(pose_key: int, vel_key: int, bias_key: int, cal_key: int, pre: WheelPreintegration,
-                    g_n: np.ndarray, z_m: float, noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
-    """CustomFactor for the distance increment ``z_m`` (pulses x metres per pulse) over ``pre``."""
+                    g_n: np.ndarray, z_m: float, noise: gtsam.noiseModel.Base,
+                    quantisation_keys: tuple[int, int] | None = None) -> gtsam.CustomFactor:
+    """CustomFactor for the distance increment ``z_m`` (pulses x metres per pulse) over ``pre``.
+
+    With ``quantisation_keys`` (q_i, q_j), Vector1 variables holding the fraction of a
+    pulse [m] the wheel had travelled beyond the last whole pulse counted at each
+    keyframe, the increment is ``z + q_j - q_i`` (``e -= q_j - q_i``): consecutive
+    increments then share the read-out error as they do in reality, and the pulses
+    over a whole run are exact to one pulse instead of sqrt(K) x mpp / sqrt(6)."""
     keys = [pose_key, vel_key, bias_key, cal_key]
     g_n = np.asarray(g_n, float)
+    if quantisation_keys is None:
+        def error(this: gtsam.CustomFactor, values: gtsam.Values, H):
+            R, v, b_a, cal = _unpack(values, keys)
+            e, *J = distance_error_and_jacobians(R, v, b_a, cal, pre, g_n, z_m)
+            if H is not None:
+                for i in range(4):
+                    H[i] = J[i]
+            return e
 
-    def error(this: gtsam.CustomFactor, values: gtsam.Values, H):
+        return gtsam.CustomFactor(noise, keys, error)
+
+    qi, qj = quantisation_keys
+    H_qi, H_qj = np.ones((1, 1)), -np.ones((1, 1))
+
+    def error_q(this: gtsam.CustomFactor, values: gtsam.Values, H):
         R, v, b_a, cal = _unpack(values, keys)
-        e, *J = distance_error_and_jacobians(R, v, b_a, cal, pre, g_n, z_m)
+        z = z_m + values.atVector(qj)[0] - values.atVector(qi)[0]
+        e, *J = distance_error_and_jacobians(R, v, b_a, cal, pre, g_n, z)
         if H is not None:
             for i in range(4):
                 H[i] = J[i]
+            H[4] = H_qi
+            H[5] = H_qj
         return e
 
-    return gtsam.CustomFactor(noise, keys, error)
+    return gtsam.CustomFactor(noise, keys + [qi, qj], error_q)
 
 
 def nonholonomic_factor(pose_key: int, vel_key: int, bias_key: int, cal_key: int, pre: WheelPreintegration,

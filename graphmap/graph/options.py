@@ -12,6 +12,7 @@ from graphmap.errors import InputError
 from graphmap.solvers.lm import LMSettings
 
 KERNELS = ("none", "huber", "tukey")
+QUANTISATION = ("state", "white", "none")
 DEG = math.pi / 180.0
 
 
@@ -26,6 +27,11 @@ class GraphOptions:
     """Spacing of the output epochs; 0.01 = every IMU sample at 100 Hz. Between
     keyframes the state is predicted with the IMU from the keyframe before."""
 
+    imu_samples: str = "instant"
+    """What an IMU sample is: "instant" (the value at its time stamp; graphmap.sim) - the
+    mean of consecutive samples is held between them; "average" (the mean over the
+    preceding sample interval, integrating IMUs) - held as is."""
+
     # --- odometer ------------------------------------------------------------------
     odometer_kernel: str = "tukey"
     """Robust kernel of the distance-increment factors: none, huber or tukey
@@ -37,10 +43,14 @@ class GraphOptions:
     """Kernel of a first, convex solve whose result starts the final one (none: skip
     it). Tukey's loss is flat beyond c, so it needs a start near the answer."""
     warm_start_kernel_threshold: float = 1.345
-    odometer_quantisation: bool = True
-    """Add the pulse quantisation to the distance sigma: a count is the floor of the
-    travelled distance over metres_per_pulse, so an increment between two read-outs
-    errs by the difference of two uniform [0, 1) pulse fractions, variance mpp^2 / 6."""
+    odometer_quantisation: str = "state"
+    """How pulse quantisation enters. A count is the floor of the travelled distance
+    over metres_per_pulse. "state": a variable per keyframe holds the fraction of a
+    pulse not yet counted (prior uniform -> mean mpp/2, sigma mpp/sqrt(12)), shared by
+    the increments on either side, so the pulses of a whole pass are exact to a pulse
+    (measured: the scale error is then observed to ~0.05 %, against ~0.4 % with
+    "white"). "white": independent increments, variance mpp^2/6 each (difference of
+    two uniform fractions). "none": ignored."""
     odometer_distance_noise_m_per_rts: float | None = None
     """White wheel-distance noise density [m / sqrt(s)]: adds density^2 * interval
     to the distance variance. None: run.yaml odometer.velocity_noise_m_per_s x
@@ -106,6 +116,11 @@ class GraphOptions:
         for name in ("odometer_kernel", "warm_start_kernel", "nonholonomic_kernel"):
             if getattr(self, name) not in KERNELS:
                 raise ValueError(f"{name}: {getattr(self, name)!r} is not one of {', '.join(KERNELS)}")
+        if self.odometer_quantisation not in QUANTISATION:
+            raise ValueError(f"odometer_quantisation: {self.odometer_quantisation!r} is not one of "
+                             f"{', '.join(QUANTISATION)}")
+        if self.imu_samples not in ("instant", "average"):
+            raise ValueError(f"imu_samples: {self.imu_samples!r} is not instant or average")
         if self.nonholonomic_frame not in ("body", "odometer"):
             raise ValueError(f"nonholonomic_frame: {self.nonholonomic_frame!r} is not body or odometer")
         if not self.keyframe_interval_s > 0:

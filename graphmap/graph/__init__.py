@@ -1,0 +1,108 @@
+"""Factor-graph smoothing of one pass: ``estimate(run, options) -> TrajectoryEstimate``
+(method ``fg-batch``).
+
+One graph over the whole pass (``graphmap.graph.builder``), solved with
+Levenberg-Marquardt driven from Python (``graphmap.solvers.lm``) in two stages:
+a convex warm start (Huber on the odometer increments) and the final kernel
+(Tukey by default) from there; then marginal covariances and the output
+trajectory at the IMU rate (``graphmap.graph.densify``).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+from gtsam.symbol_shorthand import B, Q, V, X
+
+from graphmap import alignment as _alignment
+from graphmap.graph.builder import CAL_KEY, GraphBuilder, kernel_weight
+from graphmap.graph.densify import densify
+from graphmap.graph.options import GraphOptions
+from graphmap.results import OdometerCalibration, RobustWeights, TrajectoryEstimate
+from graphmap.rundata import Run
+from graphmap.solvers.lm import optimize
+from graphmap.solvers.marginals import position_marginals
+
+__all__ = ["GraphOptions", "GraphBuilder", "estimate", "make_builder"]
+
+log = logging.getLogger(__name__)
+METHOD = "fg-batch"
+
+
+def make_builder(run: Run, options: GraphOptions | None = None) -> GraphBuilder:
+    """The graph builder of a run: frame, still windows, alignment and GNSS points from
+    ``graphmap.alignment``."""
+    options = options or GraphOptions()
+    frame = _alignment.run_frame(run)
+    windows = _alignment.stationary_windows(run)
+    al = _alignment.coarse_alignment(run, frame)
+    points = []
+    for fix in run.gnss:
+        if fix.t_s is None and fix.name not in ("entry", "exit"):
+            log.warning("GNSS fix %r has neither a time nor is it entry/exit: not used", fix.name)
+            continue
+        p, s = _alignment.gnss_point_n(run, frame, fix.name)
+        points.append((fix.name, fix.t_s, p, s))
+    return GraphBuilder(run, options, frame, al, windows, points)
+
+
+def estimate(run: Run, options: GraphOptions | None = None) -> TrajectoryEstimate:
+    t_start = time.perf_counter()
+    o = options or GraphOptions()
+    builder = make_builder(run, o)
+    lm = o.lm_settings()
+    notes = []
+    values = None
+    warm = builder.warm_start_stage()
+    final = builder.final_stage()
+    if warm is not None and warm != final:
+        g0, v0 = builder.build(warm)
+        r0 = optimize(g0, v0, lm)
+        notes.append(f"warm start ({warm.kernel}, quantisation {warm.quantisation}): {r0.iterations} LM "
+                     f"iterations, error {r0.initial_error:.4g} -> {r0.final_error:.4g}")
+        values = r0.values
+    graph, v_init = builder.build(final)
+    if values is not None and final.quantisation == "state" and warm.quantisation != "state":
+        q = builder.quantisation_guess(values, warm)
+        for k in range(builder.n_keyframes):
+            values.insert(Q(k), np.array([q[k]]))
+    res = optimize(graph, values if values is not None else v_init, lm)
+    notes.append(f"final ({final.kernel}, quantisation {final.quantisation}): {res.iterations} LM iterations, "
+                 f"error {res.initial_error:.4g} -> {res.final_error:.4g}{'' if res.converged else ' (not converged)'}")
+    sol = res.values
+    K = builder.n_keyframes
+    R_kf = np.array([sol.atPose3(X(k)).rotation().matrix() for k in range(K)])
+    p_kf = np.array([sol.atPose3(X(k)).translation() for k in range(K)])
+    v_kf = np.array([sol.atVector(V(k)) for k in range(K)])
+    biases = [sol.atConstantBias(B(k)) for k in range(K)]
+    ba = np.array([b.accelerometer() for b in biases])
+    bg = np.array([b.gyroscope() for b in biases])
+    cal = sol.atVector(CAL_KEY)
+
+    sigma_kf = None
+    cal_sigma = (None, None, None)
+    if o.marginals:
+        m = position_marginals(graph, sol, [X(k) for k in range(K)], [CAL_KEY])
+        sigma_kf = np.sqrt(np.maximum(np.diagonal(m.cov_p_n_m2, axis1=1, axis2=2), 0.0))
+        cal_sigma = tuple(float(s) for s in np.sqrt(np.diag(m.cov_other[CAL_KEY])))
+
+    r = builder.distance_residuals(sol)
+    w = kernel_weight(o.odometer_kernel, o.odometer_kernel_threshold, r)
+    t_mid = 0.5 * (builder.t_kf_s[:-1] + builder.t_kf_s[1:])
+    rejected = int(np.sum(w < 0.5))
+    if rejected:
+        notes.append(f"{rejected} odometer increment(s) down-weighted below 0.5 (slip?)")
+
+    dt_imu = float(np.median(np.diff(run.imu.t_s)))
+    step = max(1, int(round(o.output_interval_s / dt_imu)))
+    t_out, p_out, v_out, R_out, s_out = densify(builder, R_kf, p_kf, v_kf, ba, bg, sigma_kf, step)
+    notes.append("position sigma between keyframes interpolated linearly")
+    runtime = time.perf_counter() - t_start
+    return TrajectoryEstimate(
+        method=METHOD, frame=builder.frame, t_s=t_out, p_n_m=p_out, v_n_m_per_s=v_out, R_nb=R_out,
+        sigma_p_n_m=s_out,
+        calibration=OdometerCalibration(float(cal[0]), float(cal[1]), float(cal[2]), *cal_sigma),
+        robust_weights=RobustWeights(t_mid, w),
+        stationary_s=builder.stationary_s, runtime_s=runtime, notes=tuple(notes))

@@ -1,0 +1,399 @@
+"""Run -> factor graph + initial values.
+
+Variables per keyframe k (times on IMU samples, ``GraphOptions.keyframe_interval_s``
+apart): ``X(k)`` Pose3 (R_nb, p_n of the IMU), ``V(k)`` velocity v_n, ``B(k)``
+imuBias.ConstantBias; one ``C`` = [k, mount_pitch, mount_heading] (Vector3) for the
+run. Factors for the interval k-1 -> k and for keyframe k come from
+``GraphBuilder.keyframe_factors(k)`` (one keyframe at a time, in order, so an
+incremental solver can feed them as the run streams in); ``build()`` collects all.
+
+Per interval: ``CombinedImuFactor`` (gtsam preintegration, MakeSharedU(g), Earth
+rate as omega_coriolis, bias random walk from the Gauss-Markov model), the
+odometer distance-increment factor (robust) and the non-holonomic factor.
+Per keyframe: zero velocity inside still windows, no-motion between consecutive
+still keyframes, GNSS priors (entry/exit/control points with a time), and at the
+start priors on the bias, the calibration and (weakly) the aligned attitude.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import B, C, Q, V, X
+
+from graphmap.factors import gnss as gnss_factors
+from graphmap.factors import odometer as odo
+from graphmap.factors import zero_velocity as zv
+from graphmap.factors.odometer import WheelPreintegration
+from graphmap.geodesy import LocalFrame
+from graphmap.graph.initial import InitialGuess, chain_attitudes, dead_reckoning
+from graphmap.graph.options import GraphOptions
+from graphmap.rundata import Run
+
+log = logging.getLogger(__name__)
+
+CAL_KEY = C(0)
+_SCALAR = gtsam.noiseModel.mEstimator.Base.ReweightScheme.Scalar
+
+
+def robust(kernel: str, threshold: float, base: gtsam.noiseModel.Base) -> gtsam.noiseModel.Base:
+    """Wrap ``base`` in a Huber or Tukey M-estimator (Scalar reweighting: per row)."""
+    if kernel == "none":
+        return base
+    if kernel == "huber":
+        m = gtsam.noiseModel.mEstimator.Huber.Create(threshold, _SCALAR)
+    elif kernel == "tukey":
+        m = gtsam.noiseModel.mEstimator.Tukey.Create(threshold, _SCALAR)
+    else:
+        raise ValueError(f"unknown robust kernel {kernel!r}")
+    return gtsam.noiseModel.Robust.Create(m, base)
+
+
+def kernel_weight(kernel: str, threshold: float, r: np.ndarray) -> np.ndarray:
+    """IRLS weight of whitened residuals r under the kernel (1 = full, 0 = rejected)."""
+    a = np.abs(np.asarray(r, float))
+    if kernel == "none":
+        return np.ones_like(a)
+    if kernel == "huber":
+        return np.where(a <= threshold, 1.0, threshold / np.maximum(a, 1e-300))
+    if kernel == "tukey":
+        return np.where(a <= threshold, (1.0 - (a / threshold) ** 2) ** 2, 0.0)
+    raise ValueError(f"unknown robust kernel {kernel!r}")
+
+
+@dataclass(frozen=True)
+class OdometerStage:
+    """How the odometer increments enter one solve: robust kernel, its threshold [sigma],
+    and the quantisation model (see GraphOptions.odometer_quantisation)."""
+
+    kernel: str
+    threshold: float
+    quantisation: str
+
+
+@dataclass(frozen=True)
+class GnssPrior:
+    name: str
+    keyframe: int
+    p_n_m: np.ndarray
+    sigma_enu_m: np.ndarray
+
+
+def hold_samples(omega_b: np.ndarray, f_b: np.ndarray, convention: str) -> tuple[np.ndarray, np.ndarray]:
+    """The value held over [t_m, t_m+1) for each sample m (the last row repeats).
+
+    "instant": samples are instantaneous values (a simulator; many MEMS IMUs at their
+    output rate): hold the mean of the two ends - second-order accurate, where holding
+    sample m errs by dt/2 x its change (measured: 2e-3 rad per second in a 30 deg
+    joint bend, 2 mm/s per second in the hand-pull oscillation).
+    "average": sample m+1 is the mean over [t_m, t_m+1) (integrating IMUs): hold it."""
+    if convention == "instant":
+        om = np.vstack([0.5 * (omega_b[:-1] + omega_b[1:]), omega_b[-1:]])
+        f = np.vstack([0.5 * (f_b[:-1] + f_b[1:]), f_b[-1:]])
+    elif convention == "average":
+        om = np.vstack([omega_b[1:], omega_b[-1:]])
+        f = np.vstack([f_b[1:], f_b[-1:]])
+    else:
+        raise ValueError(f"unknown IMU sample convention {convention!r}")
+    return om, f
+
+
+def keyframe_indices(t_s: np.ndarray, interval_s: float) -> np.ndarray:
+    """IMU sample indices of the keyframes: every round(interval / dt) samples, the last
+    sample always one (a remainder under half a step is merged into the last interval)."""
+    n = len(t_s)
+    dt = float(np.median(np.diff(t_s)))
+    step = max(1, int(round(interval_s / dt)))
+    idx = np.arange(0, n, step)
+    if idx[-1] != n - 1:
+        if (n - 1 - idx[-1]) < step / 2 and len(idx) > 1:
+            idx[-1] = n - 1
+        else:
+            idx = np.append(idx, n - 1)
+    return idx
+
+
+def stillness(t_kf_s: np.ndarray, windows, margin_s: float) -> np.ndarray:
+    """Per keyframe: index of the still window it lies in (margin inside), or -1."""
+    out = np.full(len(t_kf_s), -1)
+    for w, (a, b) in enumerate(windows):
+        out[(t_kf_s >= a + margin_s) & (t_kf_s <= b - margin_s)] = w
+    return out
+
+
+class GraphBuilder:
+    """Preprocesses a run (keyframes, preintegration, odometer increments, initial
+    values) and produces its factors keyframe by keyframe."""
+
+    def __init__(self, run: Run, options: GraphOptions, frame: LocalFrame, alignment, stationary_s,
+                 gnss_points: list[tuple[str, float | None, np.ndarray, np.ndarray]]):
+        """``alignment``: ``graphmap.alignment.Alignment`` (t_s, R_nb, gyro_bias_b_rad_per_s,
+        level_sigma_rad, heading_sigma_rad). ``gnss_points``: (name, t_s or None,
+        p_n_m of the GNSS point, sigma_enu_m) for each fix."""
+        self.run = run
+        self.options = o = options
+        self.frame = frame
+        cfg = run.config
+        imu = run.imu
+        self.g_n = np.array([0.0, 0.0, -float(np.linalg.norm(frame.gravity_n_m_per_s2))])
+        self.omega_ie_n = np.asarray(frame.earth_rate_n_rad_per_s, float)
+        self.stationary_s = tuple((float(a), float(b)) for a, b in stationary_s)
+
+        # --- keyframes --------------------------------------------------------------
+        self.kf_index = keyframe_indices(imu.t_s, o.keyframe_interval_s)
+        self.t_kf_s = imu.t_s[self.kf_index]
+        K = self.n_keyframes = len(self.kf_index)
+        self.still_window = stillness(self.t_kf_s, self.stationary_s, o.stationary_margin_s)
+
+        # --- the IMU samples as held over each sample interval ---------------------------
+        self.omega_hold_b, self.f_hold_b = hold_samples(imu.omega_b_rad_per_s, imu.f_b_m_per_s2,
+                                                        o.imu_samples)
+
+        # --- nominal biases and the interval sample blocks --------------------------------
+        self.gyro_bias_hat = np.asarray(alignment.gyro_bias_b_rad_per_s, float)
+        self.accel_bias_hat = np.zeros(3)
+        self._blocks = self._sample_blocks()
+
+        # --- attitude chain from the alignment, then wheel preintegration with the
+        # Earth rate resolved in each interval's initial attitude --------------------------
+        self.anchor = int(np.argmin(np.abs(self.t_kf_s - alignment.t_s)))
+        R_al = np.asarray(alignment.R_nb, float)
+        pre0, _ = self._preintegrate(np.broadcast_to(R_al, (K - 1, 3, 3)),
+                                     np.tile(self.gyro_bias_hat, (K - 1, 1)), np.zeros((K - 1, 3)))
+        R_kf = chain_attitudes(R_al, self.anchor, self._dR(pre0))
+        self.pre, _ = self._preintegrate(R_kf[:-1], np.tile(self.gyro_bias_hat, (K - 1, 1)),
+                                         np.zeros((K - 1, 3)))
+        R_kf = chain_attitudes(R_al, self.anchor, self._dR(self.pre))
+
+        # --- odometer increments -----------------------------------------------------
+        od = run.odometer
+        i_od = np.clip(np.searchsorted(od.t_s, self.t_kf_s + 1e-9, side="right") - 1, 0, len(od.t_s) - 1)
+        counts = np.asarray(od.count, np.int64)[i_od]
+        self.pulses = np.diff(counts)
+        self.distance_m = self.pulses * cfg.odometer.metres_per_pulse
+        dts = np.array([p.dt_s for p in self.pre])
+        self.mpp = cfg.odometer.metres_per_pulse
+        density = (o.odometer_distance_noise_m_per_rts if o.odometer_distance_noise_m_per_rts is not None
+                   else cfg.odometer.velocity_noise_m_per_s * np.sqrt(0.01))
+        var_jitter = density ** 2 * dts
+        self.distance_sigma_m = {
+            "state": np.sqrt(np.maximum(var_jitter, 1e-12)),
+            "none": np.sqrt(np.maximum(var_jitter, 1e-12)),
+            "white": np.sqrt(var_jitter + self.mpp ** 2 / 6.0),
+        }
+        self.nhc_sigma_m = np.maximum(o.nonholonomic_sigma_m_per_s * dts, 1e-6)
+
+        # --- GNSS priors ------------------------------------------------------------------
+        self.gnss_priors = [self._assign_fix(*g) for g in gnss_points]
+        by_name = {g.name: g for g in self.gnss_priors}
+
+        # --- IMU preintegration (gtsam) ------------------------------------------------------
+        self.imu_params = self._imu_params()
+        self.pims = self._gtsam_preintegration()
+
+        # --- initial values -------------------------------------------------------------------
+        entry = by_name.get("entry")
+        exit_ = by_name.get("exit")
+        lever_g = np.asarray(cfg.gnss.lever_arm_b_m, float)
+        start = entry.keyframe if entry else 0
+        p_start = entry.p_n_m - R_kf[start] @ lever_g if entry else np.zeros(3)
+        end = exit_.keyframe if exit_ else K - 1
+        p_end = exit_.p_n_m - R_kf[end] @ lever_g if exit_ else None
+        mean_x = np.array([p.A.T[:, 0] / max(p.dt_s, 1e-9) for p in self.pre])
+        p, v = dead_reckoning(self.t_kf_s, R_kf, mean_x, self.distance_m, cfg.odometer.scale_error,
+                              self.still_window >= 0, p_start, p_end, start, end)
+        self.initial = InitialGuess(R_kf, p, v, np.zeros((K, 3)), np.tile(self.gyro_bias_hat, (K, 1)),
+                                    np.array([cfg.odometer.scale_error, 0.0, 0.0]))
+        self._alignment = alignment
+        log.info("graph: %d keyframes (%.2f s), %d still, %d GNSS priors", K, o.keyframe_interval_s,
+                 int(np.sum(self.still_window >= 0)), len(self.gnss_priors))
+
+    # --- preprocessing helpers -------------------------------------------------------------
+    def _sample_blocks(self):
+        t = self.run.imu.t_s
+        starts, ends = self.kf_index[:-1], self.kf_index[1:]
+        n = int(np.max(ends - starts))
+        K1 = len(starts)
+        rows = starts[:, None] + np.arange(n)[None, :]
+        valid = rows < ends[:, None]
+        rows_c = np.where(valid, rows, 0)
+        dt = np.where(valid, t[np.minimum(rows_c + 1, len(t) - 1)] - t[rows_c], 0.0)
+        return rows_c, valid, dt, n, K1
+
+    def _preintegrate(self, R_start: np.ndarray, gyro_bias: np.ndarray, accel_bias: np.ndarray,
+                      keep_track: bool = False):
+        rows, valid, dt, n, K1 = self._blocks
+        imu = self.run.imu
+        omega_ie_b = np.einsum("kji,j->ki", R_start, self.omega_ie_n)  # R^T omega_ie_n
+        omega = self.omega_hold_b[rows] - (gyro_bias + omega_ie_b)[:, None, :]
+        omega = np.where(valid[..., None], omega, 0.0)
+        f = np.where(valid[..., None], self.f_hold_b[rows], 0.0)
+        return odo.preintegrate_wheel(omega, f, dt, self.run.config.odometer.lever_arm_b_m, accel_bias,
+                                      keep_track=keep_track)
+
+    @staticmethod
+    def _dR(pre: list[WheelPreintegration]) -> np.ndarray:
+        return np.array([p.dR_end for p in pre])
+
+    def _assign_fix(self, name, t_s, p_n_m, sigma_enu_m) -> GnssPrior:
+        if t_s is not None:
+            k = int(np.argmin(np.abs(self.t_kf_s - t_s)))
+        else:
+            w = self.stationary_s
+            if name == "entry":
+                k = int(np.argmin(np.abs(self.t_kf_s - 0.5 * sum(w[0])))) if w else 0
+            elif name == "exit":
+                k = int(np.argmin(np.abs(self.t_kf_s - 0.5 * sum(w[-1])))) if w else self.n_keyframes - 1
+            else:
+                raise ValueError(f"GNSS fix {name!r} has no time")
+        return GnssPrior(name, k, np.asarray(p_n_m, float), np.asarray(sigma_enu_m, float))
+
+    def _imu_params(self):
+        imu = self.run.config.imu
+        o = self.options
+        p = gtsam.PreintegrationCombinedParams.MakeSharedU(-self.g_n[2])
+        p.setAccelerometerCovariance(np.eye(3) * max(imu.accel_noise_m_per_s2_rthz, 1e-6) ** 2)
+        p.setGyroscopeCovariance(np.eye(3) * max(imu.gyro_noise_rad_per_s_rthz, 1e-7) ** 2)
+        p.setIntegrationCovariance(np.eye(3) * o.imu_integration_sigma_m_per_s_rthz ** 2)
+        tau = imu.bias_correlation_time_s
+        rw_a = o.bias_random_walk_scale * imu.accel_bias_instability_m_per_s2 * np.sqrt(2.0 / tau)
+        rw_g = o.bias_random_walk_scale * imu.gyro_bias_instability_rad_per_s * np.sqrt(2.0 / tau)
+        p.setBiasAccCovariance(np.eye(3) * max(rw_a, 1e-7) ** 2)
+        p.setBiasOmegaCovariance(np.eye(3) * max(rw_g, 1e-9) ** 2)
+        p.setOmegaCoriolis(self.omega_ie_n)
+        return p
+
+    def _gtsam_preintegration(self):
+        imu = self.run.imu
+        bias = gtsam.imuBias.ConstantBias(self.accel_bias_hat, self.gyro_bias_hat)
+        pims = []
+        t = imu.t_s
+        acc, gyr = self.f_hold_b, self.omega_hold_b
+        for i0, i1 in zip(self.kf_index[:-1], self.kf_index[1:]):
+            pim = gtsam.PreintegratedCombinedMeasurements(self.imu_params, bias)
+            for m in range(i0, i1):
+                pim.integrateMeasurement(acc[m], gyr[m], t[m + 1] - t[m])
+            pims.append(pim)
+        return pims
+
+    # --- factors and values ----------------------------------------------------------------
+    def final_stage(self) -> OdometerStage:
+        o = self.options
+        return OdometerStage(o.odometer_kernel, o.odometer_kernel_threshold, o.odometer_quantisation)
+
+    def warm_start_stage(self) -> OdometerStage | None:
+        """The convex first solve: warm-start kernel, quantisation as white noise (the
+        looser sigma keeps a slip from being fitted as a stop)."""
+        o = self.options
+        if o.warm_start_kernel == "none":
+            return None
+        return OdometerStage(o.warm_start_kernel, o.warm_start_kernel_threshold, "white")
+
+    def keyframe_factors(self, k: int, stage: OdometerStage | None = None) -> gtsam.NonlinearFactorGraph:
+        """Factors that keyframe k adds: those of the interval k-1 -> k and keyframe k's own."""
+        o = self.options
+        st = stage or self.final_stage()
+        q_states = st.quantisation == "state"
+        g = gtsam.NonlinearFactorGraph()
+        if k == 0:
+            sig_b = np.array([o.accel_bias_prior_sigma_m_per_s2] * 3 + [o.gyro_bias_prior_sigma_rad_per_s] * 3)
+            g.add(gtsam.PriorFactorConstantBias(
+                B(0), gtsam.imuBias.ConstantBias(self.accel_bias_hat, self.gyro_bias_hat),
+                gtsam.noiseModel.Diagonal.Sigmas(sig_b)))
+            cal0 = self.initial.calibration
+            g.add(gtsam.PriorFactorVector(CAL_KEY, cal0, gtsam.noiseModel.Diagonal.Sigmas(
+                np.array([o.scale_error_sigma, o.mount_pitch_sigma_rad, o.mount_heading_sigma_rad]))))
+        if k == self.anchor and o.attitude_prior_sigma_scale > 0:
+            g.add(self._attitude_prior(k))
+        if k > 0:
+            i = k - 1
+            g.add(gtsam.CombinedImuFactor(X(i), V(i), X(k), V(k), B(i), B(k), self.pims[i]))
+            noise = robust(st.kernel, st.threshold,
+                           gtsam.noiseModel.Isotropic.Sigma(1, float(self.distance_sigma_m[st.quantisation][i])))
+            g.add(odo.distance_factor(X(i), V(i), B(i), CAL_KEY, self.pre[i], self.g_n,
+                                      float(self.distance_m[i]), noise, (Q(i), Q(k)) if q_states else None))
+            nhc_noise = robust(o.nonholonomic_kernel, o.nonholonomic_kernel_threshold,
+                               gtsam.noiseModel.Isotropic.Sigma(2, float(self.nhc_sigma_m[i])))
+            if o.nonholonomic_frame == "odometer":
+                g.add(odo.nonholonomic_factor(X(i), V(i), B(i), CAL_KEY, self.pre[i], self.g_n, nhc_noise))
+            else:
+                g.add(odo.body_nonholonomic_factor(X(i), V(i), B(i), self.pre[i], self.g_n, nhc_noise))
+            if self.still_window[i] >= 0 and self.still_window[i] == self.still_window[k]:
+                g.add(zv.no_motion_factor(X(i), X(k), o.no_motion_sigma_rad, o.no_motion_sigma_m))
+        if q_states:
+            g.add(gtsam.PriorFactorVector(Q(k), np.array([0.5 * self.mpp]),
+                                          gtsam.noiseModel.Isotropic.Sigma(1, self.mpp / np.sqrt(12.0))))
+        if self.still_window[k] >= 0:
+            g.add(zv.zero_velocity_factor(V(k), o.zero_velocity_sigma_m_per_s))
+        lever = self.run.config.gnss.lever_arm_b_m
+        for fix in self.gnss_priors:
+            if fix.keyframe == k:
+                g.add(gnss_factors.gnss_factor(X(k), fix.p_n_m, lever, fix.sigma_enu_m))
+        return g
+
+    def _attitude_prior(self, k: int):
+        """Weak prior on the aligned attitude: level and heading sigmas are about n's axes;
+        the Pose3 tangent is body-frame, so the covariance is R^T diag(...) R."""
+        a = self._alignment
+        s = self.options.attitude_prior_sigma_scale
+        R = self.initial.R_nb[k]
+        cov_rot_n = np.diag([(s * a.level_sigma_rad) ** 2] * 2 + [(s * a.heading_sigma_rad) ** 2])
+        cov = np.zeros((6, 6))
+        cov[:3, :3] = R.T @ cov_rot_n @ R
+        cov[3:, 3:] = np.eye(3) * 1e4
+        pose = gtsam.Pose3(gtsam.Rot3(R), self.initial.p_n_m[k])
+        return gtsam.PriorFactorPose3(X(k), pose, gtsam.noiseModel.Gaussian.Covariance(cov))
+
+    def keyframe_values(self, k: int, stage: OdometerStage | None = None) -> gtsam.Values:
+        """Initial values of the variables keyframe k introduces."""
+        ig = self.initial
+        vals = gtsam.Values()
+        vals.insert(X(k), gtsam.Pose3(gtsam.Rot3(ig.R_nb[k]), ig.p_n_m[k]))
+        vals.insert(V(k), ig.v_n_m_per_s[k])
+        vals.insert(B(k), gtsam.imuBias.ConstantBias(ig.accel_bias_b_m_per_s2[k], ig.gyro_bias_b_rad_per_s[k]))
+        if (stage or self.final_stage()).quantisation == "state":
+            vals.insert(Q(k), np.array([0.5 * self.mpp]))
+        if k == 0:
+            vals.insert(CAL_KEY, ig.calibration)
+        return vals
+
+    def build(self, stage: OdometerStage | None = None) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+        graph = gtsam.NonlinearFactorGraph()
+        values = gtsam.Values()
+        for k in range(self.n_keyframes):
+            graph.push_back(self.keyframe_factors(k, stage))
+            values.insert(self.keyframe_values(k, stage))
+        return graph, values
+
+    def quantisation_guess(self, values: gtsam.Values, stage: OdometerStage) -> np.ndarray:
+        """Quantisation states that make the increments agree with a solution of another
+        stage: q_{k+1} = q_k + (predicted - counted) over the increments that stage
+        accepted (kernel weight >= 0.5; a rejected one, e.g. a slip, carries q over),
+        then shifted so their mean is half a pulse. Without it Tukey would start with
+        every increment up to a pulse (20 sigma of the jitter) off, and reject it."""
+        r = self.distance_residuals(values, stage)
+        sig = self.distance_sigma_m[stage.quantisation]
+        ok = kernel_weight(stage.kernel, stage.threshold, r) >= 0.5
+        step = np.where(ok, r * sig, 0.0)
+        q = np.concatenate([[0.0], np.cumsum(step)])
+        return q - q.mean() + 0.5 * self.mpp
+
+    # --- after the solve ----------------------------------------------------------------------
+    def distance_residuals(self, values: gtsam.Values, stage: OdometerStage | None = None) -> np.ndarray:
+        """Whitened residual of each distance-increment factor at ``values``."""
+        st = stage or self.final_stage()
+        cal = values.atVector(CAL_KEY)
+        r = np.empty(self.n_keyframes - 1)
+        for i in range(self.n_keyframes - 1):
+            R = values.atPose3(X(i)).rotation().matrix()
+            z = float(self.distance_m[i])
+            if st.quantisation == "state":
+                z += values.atVector(Q(i + 1))[0] - values.atVector(Q(i))[0]
+            e, *_ = odo.distance_error_and_jacobians(R, values.atVector(V(i)),
+                                                     values.atConstantBias(B(i)).accelerometer(), cal,
+                                                     self.pre[i], self.g_n, z)
+            r[i] = e[0] / self.distance_sigma_m[st.quantisation][i]
+        return r
