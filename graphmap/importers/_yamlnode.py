@@ -60,12 +60,13 @@ def scalar_value(path: Path, node: yaml.Node):
 class MapReader:
     """Typed access to one YAML mapping; ``done()`` rejects keys nobody asked for."""
 
-    def __init__(self, path: Path, node: yaml.Node, where: str):
+    def __init__(self, path: Path, node: yaml.Node, where: str, key_line: int | None = None):
         if not isinstance(node, yaml.MappingNode):
             raise InputError(path, line_of(node), f"{where}: expected a mapping of keys to values")
         self.path = path
         self.node = node
         self.where = where
+        self._line = key_line if key_line is not None else line_of(node)
         self._items: dict[str, tuple[yaml.Node, yaml.Node]] = {}
         for k, v in node.value:
             key = scalar_value(path, k)
@@ -78,7 +79,8 @@ class MapReader:
 
     @property
     def line(self) -> int:
-        return line_of(self.node)
+        """The line of the key that opens this mapping (or of the mapping itself)."""
+        return self._line
 
     def has(self, key: str) -> bool:
         return key in self._items
@@ -149,7 +151,7 @@ class MapReader:
             if required:
                 raise InputError(self.path, self.line, f"{self.where}: missing section {key!r}")
             return None
-        return MapReader(self.path, node, f"{self.where}.{key}")
+        return MapReader(self.path, node, f"{self.where}.{key}", line_of(self._items[key][0]))
 
     def seq(self, key: str, required: bool = True) -> list[yaml.Node] | None:
         node = self.node_of(key)

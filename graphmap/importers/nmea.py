@@ -145,6 +145,8 @@ def read_nmea(path: str | Path) -> list[Epoch]:
             raise InputError(path, line_no, "GGA geoid separation is empty: the ellipsoidal height "
                              "(altitude + separation) cannot be formed")
         sep = _num(path, line_no, f[10], "GGA geoid separation")
+        if not -1.0e4 <= alt + sep <= 1.0e5:
+            raise InputError(path, line_no, f"GGA height {alt + sep!r} m is not a height on the Earth")
         day = date_at_time.get(f[0])
         if day is None:
             earlier = [d for ln, _, d in dates if ln < line_no]

@@ -125,6 +125,9 @@ def average_occupation(epochs: list[Epoch], name: str, source: Path,
     t_mid = None if any(t is None for t in times) else 0.5 * (min(times) + max(times))
     tods = [e.tod_utc_s for e, k in zip(cand, keep) if k]
     tod_mid = None if any(t is None for t in tods) else 0.5 * (min(tods) + max(tods))
+    if not (np.isfinite([lat_m, lon_m, h_m]).all() and np.isfinite(sigma).all()):
+        raise InputError(source, None, "the averaged position is not finite; the epochs' coordinates are "
+                         "not positions on the Earth")
     fix = GnssFix(name=name, lat_deg=float(lat_m), lon_deg=float(lon_m), h_m=float(h_m),
                   sigma_enu_m=sigma, t_s=None)
     return OccupationReport(

@@ -92,6 +92,8 @@ def read_pos(path: str | Path) -> list[Epoch]:
             raise InputError(path, line_no, f"latitude {lat!r} is outside [-90, 90]")
         if not -180.0 <= lon <= 180.0:
             raise InputError(path, line_no, f"longitude {lon!r} is outside [-180, 180]")
+        if not -1.0e4 <= h <= 1.0e5:
+            raise InputError(path, line_no, f"height {h!r} m is not a height on the Earth")
         q_text = val["Q"]
         if not q_text.isascii() or not q_text.isdigit() or not 0 <= int(q_text) <= 6:
             raise InputError(path, line_no, f"Q: {q_text[:20]!r} is not a solution quality 0..6 "

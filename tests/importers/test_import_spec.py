@@ -71,7 +71,7 @@ def test_minimal_spec_values(tmp_path):
 
 @pytest.mark.parametrize("old,new,line,words", [
     ("  columns: 7\n", "  columns: 7\n  colums: 8\n", 5, "unknown key 'colums'"),
-    ("  rate_hz: 200\n", "  rate_hz: 200\n  column: 1\n", 6, "exactly one of"),
+    ("  rate_hz: 200\n", "  rate_hz: 200\n  column: 1\n", 5, "exactly one of"),
     ("{column: 7, points: right}", "{column: 7, points: left}", 12, None),  # still valid: y left
     ("{column: 7, points: right}", "{column: 7, points: forward}", 12, "same probe axis"),
     ("{column: 7, points: right}", "{column: 7, points: sideways}", 12, "not one of"),
@@ -83,7 +83,7 @@ def test_minimal_spec_values(tmp_path):
     ("  metres_per_pulse: 0.04313\n", "  metres_per_pulse: -1\n", 21, "positive"),
     ("{column: 1, bits: 16}", "{column: 1, bits: 16, max_step_pulses: 40000}", 23, "half the counter"),
     ("  delimiter: whitespace\n", "  delimiter: spaces\n", 3, "not one of"),
-    ("  columns: 7\n", "", 3, "needs 'columns'"),
+    ("  columns: 7\n", "", 2, "needs 'columns'"),
     ("      - {column: 2, points: down}\n", "", 16, "expected 3 entries"),
     ("  rate_hz: 200\n", "  rate_hz: [200\n", None, "YAML syntax"),
     ("  rate_hz: 200\n", "  rate_hz: 200\n  gnss_tie: {log_zero: yesterday}\n", 7, "not a date"),
