@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import datetime as _dt
 import io as _stdio
 import logging
 from dataclasses import dataclass

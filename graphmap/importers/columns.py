@@ -30,8 +30,8 @@ from graphmap.errors import InputError
 from graphmap.importers.spec import ColumnRef, CounterSpec, ImportSpec, TripletSpec
 from graphmap.rundata import ImuData, OdometerData
 
-_NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?", re.ASCII)
-_INTEGER = re.compile(r"[+-]?[0-9]+(?:\.0*)?", re.ASCII)
+NUMBER_RE = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?", re.ASCII)
+INTEGER_RE = re.compile(r"[+-]?[0-9]+(?:\.0*)?", re.ASCII)
 
 
 @dataclass(frozen=True)
@@ -78,7 +78,7 @@ def split_fields(line: str, delimiter: str | None) -> list[str]:
 
 
 def _number(path: Path, line_no: int, text: str, what: str) -> float:
-    if not _NUMBER.fullmatch(text):
+    if not NUMBER_RE.fullmatch(text):
         shown = text if len(text) <= 40 else text[:37] + "..."
         raise InputError(path, line_no, f"{what}: {shown!r} is not a number")
     value = float(text)
@@ -88,7 +88,7 @@ def _number(path: Path, line_no: int, text: str, what: str) -> float:
 
 
 def _integer(path: Path, line_no: int, text: str, what: str) -> int:
-    if not _INTEGER.fullmatch(text):
+    if not INTEGER_RE.fullmatch(text):
         shown = text if len(text) <= 40 else text[:37] + "..."
         raise InputError(path, line_no, f"{what}: {shown!r} is not a whole number of pulses")
     value = int(text.split(".")[0])

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from graphmap.errors import InputError
-from graphmap.importers.columns import _NUMBER, read_text_lines
+from graphmap.importers.columns import NUMBER_RE, read_text_lines
 from graphmap.importers.occupation import FIX, FLOAT, OTHER, SINGLE, Epoch
 from graphmap.importers.timescales import utc_to_gpst_seconds
 
@@ -48,7 +48,7 @@ def _tod(path: Path, line_no: int, text: str) -> float:
 
 
 def _num(path: Path, line_no: int, text: str, what: str) -> float:
-    if not _NUMBER.fullmatch(text):
+    if not NUMBER_RE.fullmatch(text):
         raise InputError(path, line_no, f"{what}: {text[:20]!r} is not a number")
     v = float(text)
     if not np.isfinite(v):

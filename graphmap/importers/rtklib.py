@@ -26,9 +26,10 @@ from pathlib import Path
 import numpy as np
 
 from graphmap.errors import InputError
-from graphmap.importers.columns import _NUMBER, read_text_lines
+from graphmap.importers.columns import NUMBER_RE, read_text_lines
 from graphmap.importers.occupation import FIX, FLOAT, OTHER, SINGLE, Epoch
-from graphmap.importers.timescales import SECONDS_PER_WEEK, gpst_seconds_from_datetime, utc_to_gpst_seconds
+from graphmap.importers.timescales import (GPS_EPOCH, SECONDS_PER_WEEK, gpst_seconds_from_datetime,
+                                          utc_to_gpst_seconds)
 
 TIME_SYSTEMS = ("GPST", "UTC", "JST")
 Q_NAMES = {1: FIX, 2: FLOAT, 5: SINGLE}
@@ -80,7 +81,7 @@ def read_pos(path: str | Path) -> list[Epoch]:
 
         def num(key: str) -> float:
             s = val[key]
-            if not _NUMBER.fullmatch(s):
+            if not NUMBER_RE.fullmatch(s):
                 raise InputError(path, line_no, f"{key}: {s[:40]!r} is not a number")
             v = float(s)
             if not np.isfinite(v):
@@ -142,13 +143,12 @@ def _parse_time(path: Path, line_no: int, a: str, b: str, system: str) -> float:
         if system == "JST":
             when = when - _dt.timedelta(hours=9)
         return utc_to_gpst_seconds(when)
-    if not (a.isascii() and a.isdigit()) or not _NUMBER.fullmatch(b) or not 0 <= float(b) < SECONDS_PER_WEEK:
+    if not (a.isascii() and a.isdigit()) or not NUMBER_RE.fullmatch(b) or not 0 <= float(b) < SECONDS_PER_WEEK:
         raise InputError(path, line_no, f"time {a[:20]!r} {b[:20]!r} is neither 'yyyy/mm/dd hh:mm:ss.sss' "
                          "nor 'GPS-week seconds-of-week'")
     t = int(a) * SECONDS_PER_WEEK + float(b)
     if system == "GPST":
         return t
-    from graphmap.importers.timescales import GPS_EPOCH
     try:
         utc = GPS_EPOCH + _dt.timedelta(seconds=t)
     except OverflowError:
