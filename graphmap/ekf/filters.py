@@ -117,6 +117,7 @@ class _State:
     b_g: np.ndarray
     mount: np.ndarray
     P: np.ndarray
+    rejected_streak: int = 0  # consecutive odometer updates the IGG weighting rejected
 
     def correct(self, dx: np.ndarray) -> None:
         """Feed an error-state estimate back (model.py's sign conventions)."""
@@ -266,15 +267,14 @@ def _odometer_update(st: _State, setup: FilterSetup, block: NavBlock, F_interval
     z = np.array([speed, 0.0, 0.0])
 
     mount = tuple(st.mount) if setup.n_states > model.N_NAV else (0.0, 0.0)
-    R_bo = model.mount_rotation(*mount)[0]
-    R_T = np.swapaxes(block.R_ned_b, -1, -2)
-    omega_nb = block.omega_ib_b_rad_per_s - R_T @ block.omega_in_ned_rad_per_s
-    u_b = np.einsum("kij,kj->ki", R_T, block.v_ned_m_per_s) + np.cross(omega_nb, setup.odo_lever_b_m)
-    predicted = R_bo.T @ u_b.mean(axis=0)
+    at_wheel = setup.options.nhc_at_wheel
+    predicted = model.odometer_prediction(block.R_ned_b, block.v_ned_m_per_s, block.omega_ib_b_rad_per_s,
+                                          block.omega_in_ned_rad_per_s, setup.odo_lever_b_m, mount,
+                                          at_wheel).mean(axis=0)
     mid = len(block.t_s) // 2
     _, H = model.odometer_model(block.R_ned_b[mid], block.v_ned_m_per_s.mean(axis=0),
                                 block.omega_ib_b_rad_per_s.mean(axis=0), block.omega_in_ned_rad_per_s,
-                                setup.odo_lever_b_m, setup.n_states, mount)
+                                setup.odo_lever_b_m, setup.n_states, mount, at_wheel)
     # the measurement is the interval mean: relate the mid-interval error to the end's
     H = H @ (np.eye(setup.n_states) - 0.5 * (t_b - t_a) * F_interval)
     residual = z - predicted
@@ -283,11 +283,29 @@ def _odometer_update(st: _State, setup: FilterSetup, block: NavBlock, F_interval
     weight = None
     z_std = kalman.standardised_residuals(st.P, H, residual, noise)
     if setup.robust:
-        weight = kalman.igg_weight(z_std, o.igg_k0, o.igg_k1, o.igg_exponent)
+        weight = _igg_weights(st, o, residual, noise, z_std, wheel_turning=d_b > d_a)
     rec.odo_t.append(0.5 * (t_a + t_b))
     rec.odo_w.append(1.0 if weight is None else float(weight[0]))
     rec.odo_z.append(z_std)
     return kalman.update(st.P, H, residual, noise, weight)
+
+
+def _igg_weights(st: _State, o: EkfOptions, residual: np.ndarray, noise: np.ndarray, z_std: np.ndarray,
+                 wheel_turning: bool) -> np.ndarray:
+    """IGG weights of the odometer update's components. Only the speed (row 0) is
+    weighted: a slip corrupts the wheel's count, not the non-holonomic constraints,
+    which keep full weight (weighting them too lets a vertical-velocity drift from
+    an unmodelled accelerometer bias lock them out). The speed residual is divided
+    by the measurement sigma (thesis listing), or by the innovation sigma
+    (``igg_normalise_by_innovation``, and to re-acquire: after
+    ``igg_reacquire_after`` rejected updates in a row, once the wheel turns again,
+    so that a filter whose free-inertial drift has outgrown k1 measurement sigmas
+    is not locked out for good)."""
+    reacquire = st.rejected_streak >= o.igg_reacquire_after and wheel_turning
+    v = z_std[0] if (o.igg_normalise_by_innovation or reacquire) else residual[0] / np.sqrt(noise[0])
+    w0 = float(kalman.igg_weight(v, o.igg_k0, o.igg_k1, o.igg_exponent))
+    st.rejected_streak = st.rejected_streak + 1 if w0 == 0.0 else 0
+    return np.array([w0, 1.0, 1.0])
 
 
 def _apply_due_gnss(st: _State, setup: FilterSetup, pending: list, t_s: float) -> list:

@@ -136,26 +136,63 @@ def wheel_velocity_b(R_ned_b: np.ndarray, v_ned: np.ndarray, omega_ib_b: np.ndar
 
 def odometer_model(R_ned_b: np.ndarray, v_ned: np.ndarray, omega_ib_b: np.ndarray,
                    omega_in_ned: np.ndarray, lever_b: np.ndarray, n_states: int,
-                   mount_rad: tuple[float, float] = (0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
-    """Predicted wheel-contact velocity in the odometer frame, and its H (3 x n_states).
+                   mount_rad: tuple[float, float] = (0.0, 0.0),
+                   nhc_at_wheel: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Predicted odometer measurement ``[v_odo, 0, 0]`` and its H (3 x n_states).
 
-    The odometer frame's x axis is the wheel's rolling direction; the measurement
-    is ``[v_odo, 0, 0]``: the odometer speed and two non-holonomic constraints
-    (thesis Eq. 5.41-5.54). With ``n_states = 15`` (loosely coupled) the mount is
-    fixed at ``mount_rad`` (zero: the body frame); with 17 the mount pitch and
-    heading are states (thesis Eq. 5.50-5.54, Eq. 6.3)."""
+    Row 0, the odometer speed: the wheel-contact velocity (lever-arm compensated,
+    Eq. 5.44) along the odometer axis ``x_o = R_bo e_x`` (graphmap's convention,
+    ``R_bo = Rz(mount_heading) Ry(mount_pitch)``; thesis Eq. 5.49-5.54). Rows 1-2,
+    the non-holonomic constraints (zero sideways and vertical velocity):
+
+    * ``nhc_at_wheel=False`` (default): of the IMU point, in the body frame. The
+      probe is centred in the pipe by its wheel sets and its body x axis follows
+      the pipe, so the IMU track is the centreline (``graphmap.results``); in a
+      bend the wheel contact then has the sideways velocity omega x lever.
+    * ``nhc_at_wheel=True``: of the wheel contact, in the odometer frame, i.e. the
+      whole wheel velocity is ``R_bo [v_odo, 0, 0]`` as in thesis Eq. 5.41-5.53.
+
+    With ``n_states = 15`` (loosely coupled) the mount is fixed at ``mount_rad``
+    (zero: the body axes); with 17 the mount pitch and heading are states."""
     R_bo, dR_dpitch, dR_dheading = mount_rotation(*mount_rad)
     u_b = wheel_velocity_b(R_ned_b, v_ned, omega_ib_b, omega_in_ned, lever_b)
-    H = np.zeros((3, n_states))
     Ct = R_ned_b.T
     # truth: R^T -> R^T (I + [psi x]); v -> v - dv; omega_ib -> omega_ib - b_g
-    H[:, ATT] = R_bo.T @ (-Ct @ skew(v_ned) - skew(lever_b) @ Ct @ skew(omega_in_ned))
-    H[:, VEL] = -R_bo.T @ Ct
-    H[:, BG] = R_bo.T @ skew(lever_b)
+    u_H_psi = -Ct @ skew(v_ned) - skew(lever_b) @ Ct @ skew(omega_in_ned)
+    u_H_v = -Ct
+    u_H_bg = skew(lever_b)
+    H = np.zeros((3, n_states))
+    if nhc_at_wheel:
+        rows, h = R_bo.T, R_bo.T @ u_b
+        H[:, ATT], H[:, VEL], H[:, BG] = rows @ u_H_psi, rows @ u_H_v, rows @ u_H_bg
+        if n_states > N_NAV:
+            H[:, 15] = dR_dpitch.T @ u_b
+            H[:, 16] = dR_dheading.T @ u_b
+        return h, H
+    x_o = R_bo[:, 0]
+    v_b = Ct @ v_ned
+    h = np.array([x_o @ u_b, v_b[1], v_b[2]])
+    H[0, ATT], H[0, VEL], H[0, BG] = x_o @ u_H_psi, x_o @ u_H_v, x_o @ u_H_bg
+    H[1:, ATT] = (-Ct @ skew(v_ned))[1:]
+    H[1:, VEL] = -Ct[1:]
     if n_states > N_NAV:
-        H[:, 15] = dR_dpitch.T @ u_b
-        H[:, 16] = dR_dheading.T @ u_b
-    return R_bo.T @ u_b, H
+        H[0, 15] = dR_dpitch[:, 0] @ u_b
+        H[0, 16] = dR_dheading[:, 0] @ u_b
+    return h, H
+
+
+def odometer_prediction(R_ned_b: np.ndarray, v_ned: np.ndarray, omega_ib_b: np.ndarray,
+                        omega_in_ned: np.ndarray, lever_b: np.ndarray, mount_rad: tuple[float, float],
+                        nhc_at_wheel: bool = False) -> np.ndarray:
+    """``odometer_model``'s prediction h, batched over K epochs: (K, 3, 3), (K, 3),
+    (K, 3) -> (K, 3)."""
+    R_bo = mount_rotation(*mount_rad)[0]
+    R_T = np.swapaxes(R_ned_b, -1, -2)
+    v_b = np.einsum("kij,kj->ki", R_T, v_ned)
+    u_b = v_b + np.cross(omega_ib_b - R_T @ omega_in_ned, lever_b)
+    if nhc_at_wheel:
+        return u_b @ R_bo
+    return np.column_stack([u_b @ R_bo[:, 0], v_b[:, 1], v_b[:, 2]])
 
 
 def zupt_model(v_ned: np.ndarray, n_states: int) -> tuple[np.ndarray, np.ndarray]:

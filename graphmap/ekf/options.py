@@ -80,6 +80,14 @@ class EkfOptions:
     pipe axis by two centralising wheel sets, so the constraint is tight; 0.02 m/s
     (about the odometer noise) also absorbs the pipe joints' steps."""
 
+    nhc_at_wheel: bool = False
+    """Where the non-holonomic constraints act. False: zero sideways and vertical
+    velocity of the IMU point in the body frame (the probe's body follows the pipe
+    axis; graphmap's simulator and ``graphmap.results`` take the IMU track as the
+    centreline). True: of the wheel contact in the odometer frame, the thesis'
+    Eq. 5.41-5.53 (the wheel velocity is R_bo [v, 0, 0]); in a bend that model
+    forbids the omega x lever sideways velocity the wheel then has."""
+
     zupt_noise_m_per_s: float = 0.005
     """Sigma of a zero-velocity update (each axis) in the still windows."""
 
@@ -98,6 +106,24 @@ class EkfOptions:
     2 is Yang et al. (2001)'s IGG III, which Eq. 5.21 cites; the thesis' listing
     inflates R with e = 1."""
 
+    igg_normalise_by_innovation: bool = False
+    """What the IGG residual is divided by. False (the thesis listing): the
+    measurement sigma, r_i / sqrt(R_ii). True: the innovation sigma,
+    r_i / sqrt((H P H^T + R)_ii). The innovation form adapts to the filter's own
+    uncertainty, which grows while a slip is being rejected (the tilt alone adds
+    ~0.01 m/s per second of free inertial), until slipped intervals at a slow pull
+    pass at partial weight and drag the velocity; the measurement form keeps the
+    threshold where the odometer's noise puts it."""
+
+    igg_reacquire_after: int = 3
+    """After this many odometer updates in a row rejected by IGG (weight 0), and as
+    soon as the wheel counts again, the next residual is standardised by the
+    innovation sigma instead. A slip freezes the count: while it lasts the
+    measurement-sigma test keeps rejecting; when the wheel turns again the INS has
+    drifted for the length of the slip (tilt errors of ~0.1 deg give 0.03 m/s per
+    second) and a fixed threshold of k1 x 0.021 m/s would reject it for good. Not in
+    the thesis, whose single 6 s slip the filter survived."""
+
     def __post_init__(self) -> None:
         positive = ("update_interval_s", "covariance_interval_s", "initial_level_sigma_rad",
                     "initial_velocity_sigma_m_per_s", "initial_position_sigma_m",
@@ -110,6 +136,8 @@ class EkfOptions:
             value = getattr(self, name)
             if value is not None and not value > 0.0:
                 raise ValueError(f"EkfOptions.{name} must be > 0 or None, got {value!r}")
+        if self.igg_reacquire_after < 1:
+            raise ValueError("EkfOptions.igg_reacquire_after must be >= 1")
         if self.zupt_still_margin_s < 0.0:
             raise ValueError("EkfOptions.zupt_still_margin_s must be >= 0")
         if not self.igg_k1 > self.igg_k0:
@@ -132,11 +160,21 @@ class EkfOptions:
         values: dict[str, Any] = {}
         for key, raw in d.items():
             field_name, factor = KEYS[key]
+            if field_name in _BOOLEAN:
+                if not isinstance(raw, bool):
+                    raise InputError(path, None, f"EKF option {key!r} must be true or false, got {raw!r}")
+                values[field_name] = raw
+                continue
             if raw is None and field_name in _OPTIONAL:
                 values[field_name] = None
                 continue
             if isinstance(raw, bool) or not isinstance(raw, (int, float)):
                 raise InputError(path, None, f"EKF option {key!r} must be a number, got {raw!r}")
+            if field_name in _INTEGER:
+                if not isinstance(raw, int):
+                    raise InputError(path, None, f"EKF option {key!r} must be an integer, got {raw!r}")
+                values[field_name] = raw
+                continue
             values[field_name] = float(raw) * factor
         try:
             return replace(cls(), **values)
@@ -144,6 +182,8 @@ class EkfOptions:
             raise InputError(path, None, str(exc)) from exc
 
 
+_INTEGER = {"igg_reacquire_after"}
+_BOOLEAN = {"nhc_at_wheel", "igg_normalise_by_innovation"}
 _OPTIONAL = {"initial_heading_sigma_rad", "bias_correlation_time_s"}
 
 KEYS: dict[str, tuple[str, float]] = {
@@ -158,11 +198,14 @@ KEYS: dict[str, tuple[str, float]] = {
     "mount_sigma_deg": ("mount_sigma_rad", DEG_TO_RAD),
     "bias_correlation_time_s": ("bias_correlation_time_s", 1.0),
     "nhc_noise_m_per_s": ("nhc_noise_m_per_s", 1.0),
+    "nhc_at_wheel": ("nhc_at_wheel", 1.0),
     "zupt_noise_m_per_s": ("zupt_noise_m_per_s", 1.0),
     "zupt_still_margin_s": ("zupt_still_margin_s", 1.0),
     "igg_k0": ("igg_k0", 1.0),
     "igg_k1": ("igg_k1", 1.0),
     "igg_exponent": ("igg_exponent", 1.0),
+    "igg_normalise_by_innovation": ("igg_normalise_by_innovation", 1.0),
+    "igg_reacquire_after": ("igg_reacquire_after", 1),
 }
 """User key (units in the name) -> (EkfOptions field, factor to SI)."""
 
