@@ -27,6 +27,7 @@ from gtsam.symbol_shorthand import B, C, Q, V, X
 from graphmap.factors import gnss as gnss_factors
 from graphmap.factors import odometer as odo
 from graphmap.factors import zero_velocity as zv
+from graphmap.factors._so3 import exp_so3
 from graphmap.factors.odometer import WheelPreintegration
 from graphmap.geodesy import LocalFrame
 from graphmap.graph.initial import InitialGuess, chain_attitudes, dead_reckoning
@@ -82,14 +83,22 @@ class GnssPrior:
     sigma_enu_m: np.ndarray
 
 
-def hold_samples(omega_b: np.ndarray, f_b: np.ndarray, convention: str) -> tuple[np.ndarray, np.ndarray]:
-    """The value held over [t_m, t_m+1) for each sample m (the last row repeats).
+def hold_samples(t_s: np.ndarray, omega_b: np.ndarray, f_b: np.ndarray, convention: str,
+                 gyro_bias_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The angular rate and specific force held over [t_m, t_m+1) for each sample m (the
+    last row repeats), for a first-order integrator (gtsam's, and ours).
 
     "instant": samples are instantaneous values (a simulator; many MEMS IMUs at their
     output rate): hold the mean of the two ends - second-order accurate, where holding
     sample m errs by dt/2 x its change (measured: 2e-3 rad per second in a 30 deg
-    joint bend, 2 mm/s per second in the hand-pull oscillation).
-    "average": sample m+1 is the mean over [t_m, t_m+1) (integrating IMUs): hold it."""
+    joint bend). "average": sample m+1 is the mean over [t_m, t_m+1) (integrating
+    IMUs): hold it.
+
+    The held specific force is then rotated by half the sub-step's rotation, so that
+    the integrators (which resolve it in the attitude at the start of the sub-step)
+    resolve it at the middle: without it the gravity carried by f errs by
+    g x |omega| dt / 2 (measured: 1 mm/s per second on straights with the roll drift,
+    5 mm/s in a joint bend at 100 Hz)."""
     if convention == "instant":
         om = np.vstack([0.5 * (omega_b[:-1] + omega_b[1:]), omega_b[-1:]])
         f = np.vstack([0.5 * (f_b[:-1] + f_b[1:]), f_b[-1:]])
@@ -98,7 +107,9 @@ def hold_samples(omega_b: np.ndarray, f_b: np.ndarray, convention: str) -> tuple
         f = np.vstack([f_b[1:], f_b[-1:]])
     else:
         raise ValueError(f"unknown IMU sample convention {convention!r}")
-    return om, f
+    dt = np.append(np.diff(t_s), 0.0)
+    half = exp_so3(0.5 * (om - gyro_bias_b) * dt[:, None])
+    return om, np.einsum("nij,nj->ni", half, f)
 
 
 def keyframe_indices(t_s: np.ndarray, interval_s: float) -> np.ndarray:
@@ -148,12 +159,10 @@ class GraphBuilder:
         K = self.n_keyframes = len(self.kf_index)
         self.still_window = stillness(self.t_kf_s, self.stationary_s, o.stationary_margin_s)
 
-        # --- the IMU samples as held over each sample interval ---------------------------
-        self.omega_hold_b, self.f_hold_b = hold_samples(imu.omega_b_rad_per_s, imu.f_b_m_per_s2,
-                                                        o.imu_samples)
-
-        # --- nominal biases and the interval sample blocks --------------------------------
+        # --- nominal biases, the IMU samples as held over each sample interval ------------
         self.gyro_bias_hat = np.asarray(alignment.gyro_bias_b_rad_per_s, float)
+        self.omega_hold_b, self.f_hold_b = hold_samples(imu.t_s, imu.omega_b_rad_per_s, imu.f_b_m_per_s2,
+                                                        o.imu_samples, self.gyro_bias_hat)
         self.accel_bias_hat = np.zeros(3)
         self._blocks = self._sample_blocks()
 
@@ -190,10 +199,6 @@ class GraphBuilder:
         self.gnss_priors = [self._assign_fix(*g) for g in gnss_points]
         by_name = {g.name: g for g in self.gnss_priors}
 
-        # --- IMU preintegration (gtsam) ------------------------------------------------------
-        self.imu_params = self._imu_params()
-        self.pims = self._gtsam_preintegration()
-
         # --- initial values -------------------------------------------------------------------
         entry = by_name.get("entry")
         exit_ = by_name.get("exit")
@@ -207,6 +212,18 @@ class GraphBuilder:
                               self.still_window >= 0, p_start, p_end, start, end)
         self.initial = InitialGuess(R_kf, p, v, np.zeros((K, 3)), np.tile(self.gyro_bias_hat, (K, 1)),
                                     np.array([cfg.odometer.scale_error, 0.0, 0.0]))
+
+        # --- gravity: n's tangent-plane gravity is that of the origin; the true one tilts
+        # with the distance from it (5e-6 rad per 30 m: cm over a pull). Fold the
+        # difference into the specific force, at the initial track (metres suffice) -------
+        if o.gravity_correction:
+            self.f_hold_b = self.f_hold_b + self._gravity_anomaly_b(R_kf, p)
+            self.pre, _ = self._preintegrate(R_kf[:-1], np.tile(self.gyro_bias_hat, (K - 1, 1)),
+                                             np.zeros((K - 1, 3)))
+
+        # --- IMU preintegration (gtsam) ------------------------------------------------------
+        self.imu_params = self._imu_params()
+        self.pims = self._gtsam_preintegration()
         self._alignment = alignment
         log.info("graph: %d keyframes (%.2f s), %d still, %d GNSS priors", K, o.keyframe_interval_s,
                  int(np.sum(self.still_window >= 0)), len(self.gnss_priors))
@@ -234,6 +251,26 @@ class GraphBuilder:
         return odo.preintegrate_wheel(omega, f, dt, self.run.config.odometer.lever_arm_b_m, accel_bias,
                                       keep_track=keep_track)
 
+    def _gravity_anomaly_b(self, R_kf: np.ndarray, p_kf: np.ndarray) -> np.ndarray:
+        """(N, 3) R_nb^T (g_n(p) - g_n(origin)) per IMU sample along the initial track
+        (attitude: keyframe attitudes with the preintegrated increments; position: linear
+        between keyframes; gravity evaluated every 0.5 s and interpolated)."""
+        t = self.run.imu.t_s
+        K = self.n_keyframes
+        _, track = self._preintegrate(R_kf[:-1], np.tile(self.gyro_bias_hat, (K - 1, 1)), np.zeros((K - 1, 3)),
+                                      keep_track=True)
+        rows, valid, _, n, _ = self._blocks
+        R_s = np.empty((len(t), 3, 3))
+        R_s[:] = R_kf[-1]
+        R_blk = R_kf[:-1, None] @ track.dR[:, :n]
+        R_s[rows[valid]] = R_blk[valid]
+        p_s = np.column_stack([np.interp(t, self.t_kf_s, p_kf[:, i]) for i in range(3)])
+        t_g = np.append(np.arange(t[0], t[-1], 0.5), t[-1])
+        p_g = np.column_stack([np.interp(t_g, t, p_s[:, i]) for i in range(3)])
+        dg_g = self.frame.gravity_at_n(p_g) - self.g_n
+        dg = np.column_stack([np.interp(t, t_g, dg_g[:, i]) for i in range(3)])
+        return np.einsum("nji,nj->ni", R_s, dg)
+
     @staticmethod
     def _dR(pre: list[WheelPreintegration]) -> np.ndarray:
         return np.array([p.dR_end for p in pre])
@@ -255,8 +292,9 @@ class GraphBuilder:
         imu = self.run.config.imu
         o = self.options
         p = gtsam.PreintegrationCombinedParams.MakeSharedU(-self.g_n[2])
-        p.setAccelerometerCovariance(np.eye(3) * max(imu.accel_noise_m_per_s2_rthz, 1e-6) ** 2)
-        p.setGyroscopeCovariance(np.eye(3) * max(imu.gyro_noise_rad_per_s_rthz, 1e-7) ** 2)
+        s = o.imu_noise_scale
+        p.setAccelerometerCovariance(np.eye(3) * max(s * imu.accel_noise_m_per_s2_rthz, 1e-7) ** 2)
+        p.setGyroscopeCovariance(np.eye(3) * max(s * imu.gyro_noise_rad_per_s_rthz, 1e-8) ** 2)
         p.setIntegrationCovariance(np.eye(3) * o.imu_integration_sigma_m_per_s_rthz ** 2)
         tau = imu.bias_correlation_time_s
         rw_a = o.bias_random_walk_scale * imu.accel_bias_instability_m_per_s2 * np.sqrt(2.0 / tau)

@@ -76,6 +76,14 @@ class GraphOptions:
     mount_heading_sigma_rad: float = 1.0 * DEG
 
     # --- IMU ---------------------------------------------------------------------------
+    gravity_correction: bool = True
+    """Use normal gravity at each point (its tilt from the origin's vertical, 5e-6 rad
+    per 30 m, and its height change) instead of the origin's: the difference is added
+    to the specific force along the initial track. Without it a noiseless 30 m run
+    errs by ~3 cm."""
+    imu_noise_scale: float = 1.0
+    """Multiplies run.yaml's IMU white-noise densities (1: as declared; small values
+    model a noiseless IMU, e.g. a simulator's ideal=True run)."""
     bias_random_walk_scale: float = 1.0
     """Multiplies the bias random-walk densities derived from run.yaml: a first-order
     Gauss-Markov bias of stationary sigma s and correlation time tau is driven by
