@@ -30,38 +30,56 @@ def _numerical_jacobian(fn, n, eps=1e-6):
     return np.array(cols).T
 
 
-def _odometer_at_truth(x, n_states):
+def _odometer_at_truth(x, n_states, at_wheel=False):
     mount = (MOUNT_RAD[0] + x[15], MOUNT_RAD[1] + x[16]) if n_states > 15 else (0.0, 0.0)
     h, _ = model.odometer_model(model.inject_attitude(R_NB, x[ATT]), V_NED - x[VEL],
-                                OMEGA_B - x[BG], OMEGA_IN, LEVER_B, n_states, mount)
+                                OMEGA_B - x[BG], OMEGA_IN, LEVER_B, n_states, mount, at_wheel)
     return h
 
 
 def test_mount_rotation_matches_geodesy_convention():
-    R_bo, _, _ = model.mount_rotation(*MOUNT_RAD)
+    R_bo, dp, dh = model.mount_rotation(*MOUNT_RAD)
     np.testing.assert_allclose(R_bo, R_bo_from_mount(*MOUNT_RAD), atol=1e-15)
+    eps = 1e-7
+    np.testing.assert_allclose(dp, (R_bo_from_mount(MOUNT_RAD[0] + eps, MOUNT_RAD[1])
+                                    - R_bo_from_mount(MOUNT_RAD[0] - eps, MOUNT_RAD[1])) / (2 * eps), atol=1e-8)
+    np.testing.assert_allclose(dh, (R_bo_from_mount(MOUNT_RAD[0], MOUNT_RAD[1] + eps)
+                                    - R_bo_from_mount(MOUNT_RAD[0], MOUNT_RAD[1] - eps)) / (2 * eps), atol=1e-8)
 
 
 def test_odometer_jacobian_loosely_coupled():
-    h, H = model.odometer_model(R_NB, V_NED, OMEGA_B, OMEGA_IN, LEVER_B, 15)
-    np.testing.assert_allclose(h, _odometer_at_truth(np.zeros(15), 15))
-    H_num = _numerical_jacobian(lambda dx: _odometer_at_truth(dx, 15), 15)
-    np.testing.assert_allclose(H, H_num, atol=1e-8)
-    assert np.abs(H[:, ATT]).max() > 0.1 and np.abs(H[:, BG]).max() > 0.01  # not vacuous
+    for at_wheel in (False, True):
+        h, H = model.odometer_model(R_NB, V_NED, OMEGA_B, OMEGA_IN, LEVER_B, 15, nhc_at_wheel=at_wheel)
+        np.testing.assert_allclose(h, _odometer_at_truth(np.zeros(15), 15, at_wheel))
+        H_num = _numerical_jacobian(lambda dx: _odometer_at_truth(dx, 15, at_wheel), 15)
+        np.testing.assert_allclose(H, H_num, atol=1e-8)
+        assert np.abs(H[:, ATT]).max() > 0.1 and np.abs(H[0, BG]).max() > 0.01  # not vacuous
 
 
 def test_odometer_jacobian_with_mount_states():
-    h, H = model.odometer_model(R_NB, V_NED, OMEGA_B, OMEGA_IN, LEVER_B, 17, MOUNT_RAD)
-    H_num = _numerical_jacobian(lambda dx: _odometer_at_truth(dx, 17), 17)
-    np.testing.assert_allclose(H, H_num, atol=1e-8)
-    # a mount heading error shows up as a lateral velocity of about v * angle
+    for at_wheel in (False, True):
+        h, H = model.odometer_model(R_NB, V_NED, OMEGA_B, OMEGA_IN, LEVER_B, 17, MOUNT_RAD, at_wheel)
+        H_num = _numerical_jacobian(lambda dx: _odometer_at_truth(dx, 17, at_wheel), 17)
+        np.testing.assert_allclose(H, H_num, atol=1e-8)
+    # thesis model: a mount heading error shows up as a sideways velocity of about v * angle
+    _, H = model.odometer_model(R_NB, V_NED, OMEGA_B, OMEGA_IN, LEVER_B, 17, MOUNT_RAD, True)
     assert abs(H[1, 16]) > 0.25
 
 
-def test_odometer_prediction_is_the_wheel_velocity_in_the_odometer_frame():
+def test_odometer_prediction_conventions():
+    """Speed: wheel-contact velocity along x_o (as graphmap.sim generates it); NHC of the
+    IMU point in the body frame, or (thesis) the whole wheel velocity in the o frame."""
+    R_bo = R_bo_from_mount(*MOUNT_RAD)
+    v_b = R_NB.T @ V_NED
+    u_b = v_b + np.cross(OMEGA_B - R_NB.T @ OMEGA_IN, LEVER_B)
     h, _ = model.odometer_model(R_NB, V_NED, OMEGA_B, OMEGA_IN, LEVER_B, 17, MOUNT_RAD)
-    u_b = R_NB.T @ V_NED + np.cross(OMEGA_B - R_NB.T @ OMEGA_IN, LEVER_B)
-    np.testing.assert_allclose(h, R_bo_from_mount(*MOUNT_RAD).T @ u_b, atol=1e-15)
+    np.testing.assert_allclose(h, [u_b @ R_bo[:, 0], v_b[1], v_b[2]], atol=1e-15)
+    h_wheel, _ = model.odometer_model(R_NB, V_NED, OMEGA_B, OMEGA_IN, LEVER_B, 17, MOUNT_RAD, True)
+    np.testing.assert_allclose(h_wheel, R_bo.T @ u_b, atol=1e-15)
+    for at_wheel, expected in ((False, h), (True, h_wheel)):
+        batched = model.odometer_prediction(R_NB[None].repeat(2, 0), V_NED[None].repeat(2, 0),
+                                            OMEGA_B[None].repeat(2, 0), OMEGA_IN, LEVER_B, MOUNT_RAD, at_wheel)
+        np.testing.assert_allclose(batched, [expected, expected], atol=1e-15)
 
 
 def test_gnss_and_zupt_jacobians():
