@@ -118,3 +118,25 @@ def test_microstrain_gx3_exact_layout_imu_only(tmp_path, sim100):
     import_log(tmp_path / "gx3.csv", CONFIGS / "import_microstrain_gx3.yaml", out)
     imu = runio.read_imu(out / "imu.csv")
     _assert_imu(imu, sim100, GX3_GYRO_TOL, GX3_ACCEL_TOL, 1e-6 + 1e-9)
+
+
+@pytest.mark.parametrize("method", ["fg-batch", "ekf-tc-robust"])
+def test_estimator_gives_the_same_centreline_from_the_imported_log(tmp_path, sim100, method):
+    """The estimator on the imported arrays (with the simulator's config and GNSS) matches
+    the estimator on the simulator's own arrays: the vendor format's rounding (5e-7 m/s^2,
+    5e-7 rad/s, random) moves the centreline by well under 0.1 mm (seen: 2 um fg-batch,
+    34 um ekf-tc-robust)."""
+    from graphmap.pipeline import estimate
+    from graphmap.rundata import OdometerData
+
+    write_xsens(sim100, tmp_path / "mt.csv", 7, with_odometer=True, count_offset=65_000)
+    spec = _spec_with(tmp_path, "import_xsens_mtmanager.yaml", "  counters: []",
+                      "  counters: [{column: Odometer, bits: 16}]")
+    import_log(tmp_path / "mt.csv", spec, tmp_path / "run")
+    imu = runio.read_imu(tmp_path / "run" / "imu.csv")
+    odo = runio.read_odometer(tmp_path / "run" / "odometer.csv")
+    imported = dataclasses.replace(sim100, imu=imu, odometer=OdometerData(odo.t_s, odo.count - 65_000))
+    native, again = estimate(sim100, method), estimate(imported, method)
+    np.testing.assert_allclose(again.t_s, native.t_s, rtol=0, atol=1e-9)  # ticks x 1e-4 vs k x 0.01
+    diff = np.abs(again.p_n_m - native.p_n_m).max()
+    assert diff < 1e-4, diff
