@@ -73,6 +73,19 @@ class ImportReport:
     log_zero_gpst_s: float | None  # GNSS tie of the log clock, from the spec
     warnings: tuple[str, ...]
 
+    def summary(self) -> str:
+        """A few human-readable lines for the command line (warnings: ``self.warnings``, also logged)."""
+        lines = [f"imported {self.input_path} -> {self.out_dir} ({', '.join(self.files)})",
+                 f"  {self.n_samples} samples, t {self.t_first_s:.3f} .. {self.t_last_s:.3f} s, "
+                 f"{self.median_rate_hz:.2f} Hz median; time wraps {self.time_wraps}, "
+                 f"counter wraps {list(self.counter_wraps)}, gaps {self.gaps}"]
+        if self.distance_m is not None:
+            lines.append(f"  odometer distance {self.distance_m:.3f} m (nominal metres per pulse)")
+        lines.append("  GNSS tie: " + ("none (entry/exit = first/last still period)" if self.log_zero_gpst_s is None
+                                       else f"log t = 0 at GPS time {self.log_zero_gpst_s:.3f} s"))
+        lines.append("  next: graphmap import rtklib-pos|nmea FILE --name entry|exit --out " + str(self.out_dir))
+        return "\n".join(lines)
+
 
 # --- the log ----------------------------------------------------------------------
 def _run_config(spec: ImportSpec, name: str) -> RunConfig:

@@ -80,6 +80,17 @@ class OccupationReport:
     t_tie: str  # how fix.t_s was set: "none (first/last still period)", "given", "spec gnss_tie"
     warnings: tuple[str, ...]
 
+    def summary(self) -> str:
+        """A few human-readable lines for the command line (warnings: ``self.warnings``, also logged)."""
+        f, s = self.fix, np.asarray(self.fix.sigma_enu_m) * 1e3
+        t = "" if f.t_s is None else f" t={f.t_s:.3f} s"
+        lines = [f"{self.name}: lat {f.lat_deg:.9f} lon {f.lon_deg:.9f} h {f.h_m:.4f} m{t} "
+                 f"(sigma e/n/u {s[0]:.1f}/{s[1]:.1f}/{s[2]:.1f} mm) from {self.source}",
+                 f"  {self.n_epochs} epochs: {self.n_fix} fix ({self.fix_percent:.1f} %), {self.n_float} float, "
+                 f"{self.n_single} single, {self.n_other} other; used {self.n_used} {self.used_quality}, "
+                 f"rejected {self.n_rejected}; time tie: {self.t_tie}"]
+        return "\n".join(lines)
+
 
 def average_occupation(epochs: list[Epoch], name: str, source: Path,
                        nominal_sd_enu_m: np.ndarray | None = None) -> OccupationReport:

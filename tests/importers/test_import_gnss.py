@@ -237,3 +237,9 @@ def test_nmea_empty_geoid_separation_rejected(tmp_path):
         x ^= ord(ch)
     e = _err(tmp_path, read_nmea, f"${body}*{x:02X}\n", "x.nmea")
     assert "geoid separation" in e.message and e.line == 1
+
+
+def test_reports_summarise(tmp_path):
+    (tmp_path / "entry.pos").write_text(ENTRY_POS)
+    text = import_rtklib_pos(tmp_path / "entry.pos", "entry", tmp_path / "run").summary()
+    assert "7 fix (70.0 %)" in text and "rejected 1" in text and "4.9/5.7/12.2 mm" in text
