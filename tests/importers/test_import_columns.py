@@ -188,3 +188,19 @@ def test_import_log_refuses_existing_directory_and_writes_nothing_on_error(tmp_p
     rep = import_log(good, WS_SPEC, out, overwrite=True)
     assert sorted(rep.files) == ["import.yaml", "imu.csv", "odometer.csv", "run.yaml"]
     assert math.isclose(rep.t_last_s, 0.005)
+
+
+def test_origin_raw_start_s_comments_and_blank_lines(tmp_path):
+    gx3 = (CONFIGS / "import_microstrain_gx3.yaml").read_text().replace("origin: first", "origin: raw")
+    spec = load_import_spec(_spec(tmp_path, gx3))
+    head = "p\np\np\np\n" + "a,b,GPS TOW,X Accel [x8004],Y Accel [x8004],Z Accel [x8004]," \
+        "X Gyro [x8005],Y Gyro [x8005],Z Gyro [x8005]\n"
+    d = read_log(_log(tmp_path, head + "7,1970,490025.01,0,0,-1,0,0,0\n\n7,1970,490025.02,0,0,-1,0,0,0\n",
+                      "g.csv"), spec)
+    np.testing.assert_array_equal(d.imu.t_s, [490025.01, 490025.02])
+    ws = WS_SPEC.read_text().replace("  rate_hz: 200", "  rate_hz: 200\n  start_s: 2.5").replace(
+        "  header: false", "  header: false\n  comment: '#'")
+    d = read_log(_log(tmp_path, "# probe v2\n1 -9.8 0 0 0 0 0\n# pause\n\n2 -9.8 0 0 0 0 0\n"),
+                 load_import_spec(_spec(tmp_path, ws)))
+    np.testing.assert_array_equal(d.imu.t_s, [2.5, 2.505])
+    assert (d.first_data_line, d.last_data_line) == (2, 5)
