@@ -55,17 +55,17 @@ def estimate(run: Run, options: GraphOptions | None = None) -> TrajectoryEstimat
     lm = o.lm_settings()
     notes = []
     values = None
-    warm = builder.warm_start_stage()
-    final = builder.final_stage()
-    if warm is not None and warm != final:
-        g0, v0 = builder.build(warm)
-        r0 = optimize(g0, v0, lm)
-        notes.append(f"warm start ({warm.kernel}, quantisation {warm.quantisation}): {r0.iterations} LM "
+    stage = None
+    for stage in builder.warm_start_stages():
+        g0, v0 = builder.build(stage)
+        r0 = optimize(g0, values if values is not None else v0, lm)
+        notes.append(f"stage ({stage.kernel}, quantisation {stage.quantisation}): {r0.iterations} LM "
                      f"iterations, error {r0.initial_error:.4g} -> {r0.final_error:.4g}")
         values = r0.values
+    final = builder.final_stage()
     graph, v_init = builder.build(final)
-    if values is not None and final.quantisation == "state" and warm.quantisation != "state":
-        q = builder.quantisation_guess(values, warm)
+    if values is not None and final.quantisation == "state":
+        q = builder.quantisation_guess(values, stage)
         for k in range(builder.n_keyframes):
             values.insert(Q(k), np.array([q[k]]))
     res = optimize(graph, values if values is not None else v_init, lm)

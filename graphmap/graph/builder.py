@@ -322,13 +322,21 @@ class GraphBuilder:
         o = self.options
         return OdometerStage(o.odometer_kernel, o.odometer_kernel_threshold, o.odometer_quantisation)
 
-    def warm_start_stage(self) -> OdometerStage | None:
-        """The convex first solve: warm-start kernel, quantisation as white noise (the
-        looser sigma keeps a slip from being fitted as a stop)."""
+    def warm_start_stages(self) -> list[OdometerStage]:
+        """Solves before the final one, each started from the last: (1) the warm-start
+        kernel (Huber, convex in the residual) with quantisation as white noise, whose
+        looser sigma keeps a slip from being fitted as a stop; (2) the final kernel still
+        with white quantisation, which rejects the slip without the sub-pulse precision
+        that would also reject sound increments from a start a few mm off. The final
+        stage's quantisation states are then initialised from (2)."""
         o = self.options
-        if o.warm_start_kernel == "none":
-            return None
-        return OdometerStage(o.warm_start_kernel, o.warm_start_kernel_threshold, "white")
+        final = self.final_stage()
+        stages = []
+        if o.warm_start_kernel != "none":
+            stages.append(OdometerStage(o.warm_start_kernel, o.warm_start_kernel_threshold, "white"))
+        if final.quantisation == "state":
+            stages.append(OdometerStage(final.kernel, final.threshold, "white"))
+        return [s for i, s in enumerate(stages) if s != final and s not in stages[:i]]
 
     def keyframe_factors(self, k: int, stage: OdometerStage | None = None) -> gtsam.NonlinearFactorGraph:
         """Factors that keyframe k adds: those of the interval k-1 -> k and keyframe k's own."""
