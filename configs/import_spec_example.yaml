@@ -6,7 +6,7 @@
 # x forward along the pipe, y right, z down), RUN_DIR/odometer.csv (t, count
 # [, count2]: cumulative pulses, unwrapped), a RUN_DIR/run.yaml skeleton and
 # RUN_DIR/import.yaml (provenance). GNSS fixes are added afterwards with
-# `graphmap import rtklib-pos` / `graphmap import nmea` (see docs/importing.md).
+# `graphmap import rtklib-pos` / `graphmap import nmea` (see README.md ("Importing real survey logs")).
 #
 # Rules: unknown keys are an error; optional keys take the default written next to
 # them; every error names the file (this spec or the log) and the line. Columns

@@ -2,7 +2,7 @@
 arrays in graphmap's FRD body frame and SI units (``graphmap.rundata.ImuData`` /
 ``OdometerData``). Pure reading: no files are written here.
 
-Rules (documented in docs/importing.md)
+Rules (documented in README.md ("Importing real survey logs"))
 ----------------------------------------
 * Lines are split on ``\\n`` (a trailing ``\\r`` is dropped); blank lines and, after
   the skipped preamble, lines starting with the spec's ``comment`` are ignored.

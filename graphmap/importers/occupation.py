@@ -1,6 +1,6 @@
 """Robust averaging of a still GNSS occupation (a pipe end) into one gnss.csv row.
 
-Rules (docs/importing.md explains them to users)
+Rules (README.md ("Importing real survey logs") explains them to users)
 ------------------------------------------------
 * Only fixed epochs are used. With none, float epochs are used instead, with a
   warning, and the final sigmas are multiplied by ``FLOAT_SIGMA_INFLATION`` (3):

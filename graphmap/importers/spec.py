@@ -1,6 +1,6 @@
 """The import spec: how a vendor's delimited text log maps onto graphmap's IMU and
 odometer tables. Parsed from YAML (``configs/import_spec_example.yaml`` explains
-every key; ``docs/importing.md`` is the user guide) into frozen dataclasses, with
+every key; ``README.md ("Importing real survey logs")`` is the user guide) into frozen dataclasses, with
 every error naming the spec file and line.
 
 Conventions fixed here
