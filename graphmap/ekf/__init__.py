@@ -32,6 +32,7 @@ covariance (held from the latest 0.1 s covariance epoch).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass
@@ -40,7 +41,7 @@ import numpy as np
 
 from graphmap import alignment
 from graphmap.ekf import filters, model
-from graphmap.ekf.mechanisation import NavState
+from graphmap.ekf.mechanisation import NavState, gravity_ned
 from graphmap.ekf.options import EkfOptions
 from graphmap.geodesy import R_ENU_FROM_NED, LocalFrame, R_nb_from_euler, euler_from_R_nb
 from graphmap.results import OdometerCalibration, RobustWeights, TrajectoryEstimate
@@ -86,8 +87,11 @@ def estimate(run: Run, method: str, options: EkfOptions | None = None) -> Trajec
     notes = [f"heading seeded from the entry->exit geometry: "
              f"{np.degrees(euler_from_R_nb(align.R_nb)[2]):.2f} deg"]
     if variant.forward_backward:
-        start, bias = _backward_start(run, frame, align, windows)
-        backward = filters.unreverse_output(filters.run_filter(filters.reverse_setup(setup, start, bias)))
+        start, gyro_bias, accel_bias = _backward_start(run, frame, align, windows)
+        gnss = tuple(dataclasses.replace(g, t_apply_s=start.t_s if g.name == "exit" else -align.t_s)
+                     for g in setup.gnss)
+        backward = filters.unreverse_output(filters.run_filter(
+            filters.reverse_setup(setup, start, gyro_bias, accel_bias, gnss)))
         out, P_nav = filters.combine(out, backward)
         notes.append("forward-backward: two-filter (Fraser-Potter) fusion of attitude, velocity, position")
     runtime = time.perf_counter() - t0
@@ -146,9 +150,20 @@ def _start_state(frame: LocalFrame, run: Run, fix_name: str, t_s: float, R_nb: n
                     _R_ned_b_from_n(frame, p_n, R_nb))
 
 
+def _still_accel_bias(run: Run, window: tuple[float, float], start: NavState) -> np.ndarray:
+    """Accelerometer bias from a still window's mean, like the gyro bias: f_mean + R^T g.
+    Levelling makes its horizontal part zero (a horizontal bias is indistinguishable
+    from tilt when still); what remains is the vertical bias, |f| - g, which the
+    thesis' 0.0004 m/s^2 prior could not learn from ZUPTs (a MEMS accelerometer's
+    turn-on bias and scale error under 1 g are mg-level)."""
+    _, _, _, f_mean = alignment.level(run.imu, window)
+    return f_mean + start.R_ned_b.T @ gravity_ned(start.lat_rad, start.h_m)
+
+
 def _forward_setup(run: Run, frame: LocalFrame, align: alignment.Alignment, windows, variant: _Variant,
                    options: EkfOptions) -> filters.FilterSetup:
     cfg = run.config
+    start = _start_state(frame, run, "entry", align.t_s, align.R_nb)
     tau = options.bias_correlation_time_s or cfg.imu.bias_correlation_time_s
     heading_sigma = options.initial_heading_sigma_rad or align.heading_sigma_rad
     k = cfg.odometer.scale_error if variant.apply_scale else 0.0
@@ -162,19 +177,21 @@ def _forward_setup(run: Run, frame: LocalFrame, align: alignment.Alignment, wind
         t_s=run.imu.t_s, omega_b_rad_per_s=run.imu.omega_b_rad_per_s, f_b_m_per_s2=run.imu.f_b_m_per_s2,
         odo_t_s=run.odometer.t_s, odo_distance_m=distance, speed_sign=1.0, zupt_windows_s=zupt,
         gnss=_gnss_updates(run, frame, windows, options, align.t_s),
-        start=_start_state(frame, run, "entry", align.t_s, align.R_nb),
-        gyro_bias_b_rad_per_s=np.asarray(align.gyro_bias_b_rad_per_s, float), accel_bias_b_m_per_s2=np.zeros(3),
+        start=start, gyro_bias_b_rad_per_s=np.asarray(align.gyro_bias_b_rad_per_s, float),
+        accel_bias_b_m_per_s2=_still_accel_bias(run, windows[0], start),
         P0=_initial_covariance(variant.n_states, options, heading_sigma), n_states=variant.n_states,
         robust=variant.robust, odo_lever_b_m=cfg.odometer.lever_arm_b_m, gnss_lever_b_m=cfg.gnss.lever_arm_b_m,
         q_psd=q, bias_tau_s=tau, odo_noise_m_per_s=cfg.odometer.velocity_noise_m_per_s, options=options)
 
 
 def _backward_start(run: Run, frame: LocalFrame, align: alignment.Alignment,
-                    windows) -> tuple[NavState, np.ndarray]:
-    """Initial state of the backward pass, in reversed time, at the start of the last
-    still window: levelled from that window, heading from the alignment's dead
+                    windows) -> tuple[NavState, np.ndarray, np.ndarray]:
+    """Initial state of the backward pass, in reversed time, at the end of the last
+    still window (the mirror of the forward pass starting at the end of the first;
+    the backward pass then applies ZUPTs and the exit fix through the last window,
+    so the two passes overlap over the whole pull): levelled from that window, heading from the alignment's dead
     reckoning at the exit, gyro bias from the window's mean less the Earth rate
-    (negated for reversed time)."""
+    (negated for reversed time), accelerometer bias from the window's mean."""
     if len(windows) < 2:
         raise ValueError(f"run {run.config.name!r}: forward-backward needs a still period at the exit")
     last = windows[-1]
@@ -184,9 +201,9 @@ def _backward_start(run: Run, frame: LocalFrame, align: alignment.Alignment,
     heading = float(euler_from_R_nb(R_dr[k])[2])
     R_nb = R_nb_from_euler(roll, pitch, heading)
     gyro_bias = w_mean - R_nb.T @ frame.earth_rate_n_rad_per_s
-    fwd = _start_state(frame, run, "exit", last[0], R_nb)
+    fwd = _start_state(frame, run, "exit", last[1], R_nb)
     start = NavState(-fwd.t_s, fwd.lat_rad, fwd.lon_rad, fwd.h_m, -fwd.v_ned_m_per_s, fwd.R_ned_b)
-    return start, -gyro_bias
+    return start, -gyro_bias, _still_accel_bias(run, last, fwd)
 
 
 # --- output ----------------------------------------------------------------------------

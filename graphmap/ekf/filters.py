@@ -16,18 +16,20 @@ mechanisation with negated gyro readings, Earth rate and velocity).
 Forward-backward combination (``combine``): a two-filter smoother
 (Fraser-Potter). At each IMU epoch the forward estimate (entry fix + data
 before t, and the exit fix once reached) and the backward estimate (exit fix +
-data after t) are fused by their covariances over the navigation error states
-[attitude, velocity, position]. Chosen over an RTS smoother because the
-backward filter is the forward code run on reversed data (no per-step
-transition matrices and linearisation points to store and replay through the
-closed-loop resets), because each direction rejects the slip with its own IGG
-weights on independent predictions, and because it is what the thesis
-describes (Section 6.3, "forward and backward Kalman filter"). Fusing the full
-9-state (not positions alone) keeps the position-heading correlation: the two
-filters' heading errors show up with opposite lever (distance from their
-starting fix) and the fusion solves for them. Approximations: the two passes
-share the bias priors and the coarse heading seed (counted twice), and the
-fusion is linear about the forward estimate.
+data after t, and the entry fix once reached) are fused by their covariances.
+Chosen over an RTS smoother because the backward filter is the forward code run
+on reversed data (no per-step transition matrices and linearisation points to
+store and replay through the closed-loop resets), because each direction rejects
+the slip with its own IGG weights on independent predictions, and because it is
+what the thesis describes (Section 6.3, "forward and backward Kalman filter").
+Attitude and position are fused jointly, which keeps their correlation: a pass's
+heading error shows up in its position with a lever that grows with the distance
+from its starting fix, and the fusion solves for it. Velocity is fused on its
+own: on the simulated MEMS IMU (scale-factor and misalignment errors the 15/17
+states do not model) the passes' vertical velocities are 3x over-confident, and
+fused jointly their disagreement leaked into height (6-15 cm RMS instead of
+2-4 cm). Approximations: the two passes share the bias priors and the coarse
+heading seed (counted twice), and the fusion is linear about the forward pass.
 """
 
 from __future__ import annotations
@@ -46,6 +48,9 @@ from graphmap.ekf.options import EkfOptions
 log = logging.getLogger(__name__)
 
 N_FUSED = 9  # attitude, velocity, position
+# Fused jointly: attitude with position (their correlation carries the heading);
+# velocity on its own (see ``combine``).
+_FUSION_GROUPS = (np.array([0, 1, 2, 6, 7, 8]), np.array([3, 4, 5]))
 
 
 @dataclass(frozen=True)
@@ -326,21 +331,22 @@ def _apply_due_gnss(st: _State, setup: FilterSetup, pending: list, t_s: float) -
 
 
 # --- time reversal -------------------------------------------------------------------
-def reverse_setup(setup: FilterSetup, start: NavState, gyro_bias_b_rad_per_s: np.ndarray) -> FilterSetup:
+def reverse_setup(setup: FilterSetup, start: NavState, gyro_bias_b_rad_per_s: np.ndarray,
+                  accel_bias_b_m_per_s2: np.ndarray, gnss: tuple[GnssUpdate, ...]) -> FilterSetup:
     """The same run seen backwards in time: t -> -t, omega -> -omega, Earth rate
     negated, wheel distance counted from the end, windows and fixes mirrored.
     ``start`` is the backward pass's initial state in *reversed* time (velocity
-    negated) and ``gyro_bias_b_rad_per_s`` its gyro bias (the negated forward one)."""
+    negated), ``gyro_bias_b_rad_per_s`` its gyro bias (minus the forward-time one)
+    and ``accel_bias_b_m_per_s2`` its accelerometer bias (the same as forward);
+    ``gnss`` the fixes with their times in reversed time."""
     t_odo = -setup.odo_t_s[::-1]
     d = setup.odo_distance_m
-    gnss = tuple(GnssUpdate(g.name, -g.t_apply_s, g.lat_rad, g.lon_rad, g.h_m, g.sigma_ned_m)
-                 for g in setup.gnss)
     return FilterSetup(
         t_s=-setup.t_s[::-1], omega_b_rad_per_s=-setup.omega_b_rad_per_s[::-1],
         f_b_m_per_s2=setup.f_b_m_per_s2[::-1], odo_t_s=t_odo, odo_distance_m=d[-1] - d[::-1],
         speed_sign=-setup.speed_sign, zupt_windows_s=tuple((-b, -a) for a, b in reversed(setup.zupt_windows_s)),
         gnss=gnss, start=start, gyro_bias_b_rad_per_s=gyro_bias_b_rad_per_s,
-        accel_bias_b_m_per_s2=setup.accel_bias_b_m_per_s2, P0=setup.P0, n_states=setup.n_states,
+        accel_bias_b_m_per_s2=accel_bias_b_m_per_s2, P0=setup.P0, n_states=setup.n_states,
         robust=setup.robust, odo_lever_b_m=setup.odo_lever_b_m, gnss_lever_b_m=setup.gnss_lever_b_m,
         q_psd=setup.q_psd, bias_tau_s=setup.bias_tau_s, odo_noise_m_per_s=setup.odo_noise_m_per_s,
         options=setup.options, earth=setup.earth.reversed())
@@ -357,10 +363,15 @@ def unreverse_output(out: FilterOutput) -> FilterOutput:
 
 
 # --- combination -----------------------------------------------------------------------
-def covariance_at(out: FilterOutput, t_s: np.ndarray) -> np.ndarray:
-    """Navigation covariance held from the latest covariance epoch at or before each t."""
-    k = np.clip(np.searchsorted(out.cov_t_s, t_s + 1e-9, side="right") - 1, 0, len(out.cov_t_s) - 1)
-    return out.P_nav[k]
+def covariance_at(out: FilterOutput, t_s: np.ndarray, backward: bool = False) -> np.ndarray:
+    """Navigation covariance held from the latest covariance epoch at or before each t
+    (the pass's own time order: for an unreversed backward pass, ``backward=True``, the
+    earliest epoch at or after t, which is where that pass came from)."""
+    if backward:
+        k = np.searchsorted(out.cov_t_s, t_s - 1e-9, side="left")
+    else:
+        k = np.searchsorted(out.cov_t_s, t_s + 1e-9, side="right") - 1
+    return out.P_nav[np.clip(k, 0, len(out.cov_t_s) - 1)]
 
 
 def combine(forward: FilterOutput, backward: FilterOutput) -> tuple[FilterOutput, np.ndarray]:
@@ -375,7 +386,7 @@ def combine(forward: FilterOutput, backward: FilterOutput) -> tuple[FilterOutput
     both = np.abs(t_b[idx_c] - forward.t_s) < 1e-6
     k_f = np.flatnonzero(both)
     k_b = idx_c[both]
-    P_b = covariance_at(backward, t_b[k_b])
+    P_b = covariance_at(backward, t_b[k_b], backward=True)
 
     d = np.zeros((len(k_f), N_FUSED))
     d[:, ATT] = matrix_to_rotvec(forward.R_ned_b[k_f] @ np.swapaxes(backward.R_ned_b[k_b], -1, -2))
@@ -386,11 +397,14 @@ def combine(forward: FilterOutput, backward: FilterOutput) -> tuple[FilterOutput
     d[:, 7] = (forward.lon_rad[k_f] - backward.lon_rad[k_b]) * (r_e + h_f) * np.cos(lat_f)
     d[:, 8] = -(h_f - backward.h_m[k_b])
 
-    S = P_f[k_f] + P_b
-    gain = np.linalg.solve(S, P_f[k_f]).transpose(0, 2, 1)  # P_f S^-1 (S, P_f symmetric)
-    x = np.einsum("kij,kj->ki", gain, d)
+    x = np.zeros_like(d)
     P_s = P_f.copy()
-    P_s[k_f] = P_f[k_f] - gain @ P_f[k_f]
+    for group in _FUSION_GROUPS:
+        ix = np.ix_(group, group)
+        Pf_g, Pb_g = P_f[k_f][(slice(None),) + ix], P_b[(slice(None),) + ix]
+        gain = np.linalg.solve(Pf_g + Pb_g, Pf_g).transpose(0, 2, 1)  # P_f S^-1 (S, P_f symmetric)
+        x[:, group] = np.einsum("kij,kj->ki", gain, d[:, group])
+        P_s[np.ix_(k_f, group, group)] = Pf_g - gain @ Pf_g
 
     lat, lon, h = forward.lat_rad.copy(), forward.lon_rad.copy(), forward.h_m.copy()
     v, R = forward.v_ned_m_per_s.copy(), forward.R_ned_b.copy()
