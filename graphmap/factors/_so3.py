@@ -8,6 +8,8 @@ import numpy as np
 def skew(v: np.ndarray) -> np.ndarray:
     """[v]x for v of shape (3,) or (..., 3)."""
     v = np.asarray(v, float)
+    if v.ndim == 1:
+        return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
     out = np.zeros(v.shape[:-1] + (3, 3))
     out[..., 0, 1] = -v[..., 2]
     out[..., 0, 2] = v[..., 1]

@@ -169,6 +169,18 @@ def odometer_axes_b(mount_pitch_rad: float, mount_heading_rad: float):
     return (x_o, y_o, z_o), (x_o_H_p, y_o_H_p, z_o_H_p), (x_o_H_h, y_o_H_h, z_o_H_h)
 
 
+def _w_only(R_nb, v_n, b_a, pre: WheelPreintegration, g_n):
+    """w alone (error-only evaluations: no Jacobians)."""
+    return (pre.A @ (R_nb.T @ v_n) + pre.B @ (R_nb.T @ g_n) + pre.c
+            + pre.c_H_ba @ (b_a - pre.accel_bias_hat_m_per_s2))
+
+
+def _x_o(cal):
+    sp, cp = np.sin(cal[1]), np.cos(cal[1])
+    sh, ch = np.sin(cal[2]), np.cos(cal[2])
+    return np.array([ch * cp, sh * cp, -sp])
+
+
 # --- distance-increment factor --------------------------------------------------------
 def distance_error_and_jacobians(R_nb: np.ndarray, v_n: np.ndarray, b_a: np.ndarray, cal: np.ndarray,
                                  pre: WheelPreintegration, g_n: np.ndarray, z_m: float):
@@ -246,6 +258,8 @@ def distance_factor(pose_key: int, vel_key: int, bias_key: int, cal_key: int, pr
     if quantisation_keys is None:
         def error(this: gtsam.CustomFactor, values: gtsam.Values, H):
             R, v, b_a, cal = _unpack(values, keys)
+            if H is None:
+                return np.array([(1.0 + cal[0]) * (_x_o(cal) @ _w_only(R, v, b_a, pre, g_n)) - z_m])
             e, *J = distance_error_and_jacobians(R, v, b_a, cal, pre, g_n, z_m)
             if H is not None:
                 for i in range(4):
@@ -260,6 +274,8 @@ def distance_factor(pose_key: int, vel_key: int, bias_key: int, cal_key: int, pr
     def error_q(this: gtsam.CustomFactor, values: gtsam.Values, H):
         R, v, b_a, cal = _unpack(values, keys)
         z = z_m + values.atVector(qj)[0] - values.atVector(qi)[0]
+        if H is None:
+            return np.array([(1.0 + cal[0]) * (_x_o(cal) @ _w_only(R, v, b_a, pre, g_n)) - z])
         e, *J = distance_error_and_jacobians(R, v, b_a, cal, pre, g_n, z)
         if H is not None:
             for i in range(4):
@@ -296,6 +312,9 @@ def body_nonholonomic_factor(pose_key: int, vel_key: int, bias_key: int, pre: Wh
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H):
         pose = values.atPose3(keys[0])
+        if H is None:
+            return (_w_only(pose.rotation().matrix(), values.atVector(keys[1]),
+                            values.atConstantBias(keys[2]).accelerometer(), pre, g_n) - pre.lever_term)[1:]
         e, *J = body_nonholonomic_error_and_jacobians(pose.rotation().matrix(), values.atVector(keys[1]),
                                                       values.atConstantBias(keys[2]).accelerometer(), pre, g_n)
         if H is not None:

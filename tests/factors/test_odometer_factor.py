@@ -202,3 +202,24 @@ def test_body_nonholonomic_jacobians_match_numerical(seed):
     values.insert(3, gtsam.imuBias.ConstantBias(b_a, np.zeros(3)))
     A, b = body_nonholonomic_factor(1, 2, 3, pre, G_N, gtsam.noiseModel.Unit.Create(2)).linearize(values).jacobian()
     np.testing.assert_allclose(A, np.hstack(H), atol=1e-12)
+
+
+def test_error_only_path_equals_full_evaluation():
+    """graph.error takes a Jacobian-free shortcut; it must agree with the full path."""
+    rng = np.random.default_rng(11)
+    pre = _random_pre(rng)
+    R, p, v, b_a, cal = _state(rng)
+    values = gtsam.Values()
+    values.insert(1, gtsam.Pose3(gtsam.Rot3(R), p))
+    values.insert(2, v)
+    values.insert(3, gtsam.imuBias.ConstantBias(b_a, np.zeros(3)))
+    values.insert(4, cal)
+    values.insert(5, np.array([0.01]))
+    values.insert(6, np.array([0.03]))
+    unit1, unit2 = gtsam.noiseModel.Unit.Create(1), gtsam.noiseModel.Unit.Create(2)
+    e = distance_error_and_jacobians(R, v, b_a, cal, pre, G_N, 0.3)[0]
+    assert distance_factor(1, 2, 3, 4, pre, G_N, 0.3, unit1).error(values) == pytest.approx(0.5 * e @ e)
+    eq = distance_error_and_jacobians(R, v, b_a, cal, pre, G_N, 0.3 + 0.03 - 0.01)[0]
+    assert distance_factor(1, 2, 3, 4, pre, G_N, 0.3, unit1, (5, 6)).error(values) == pytest.approx(0.5 * eq @ eq)
+    eb = body_nonholonomic_error_and_jacobians(R, v, b_a, pre, G_N)[0]
+    assert body_nonholonomic_factor(1, 2, 3, pre, G_N, unit2).error(values) == pytest.approx(0.5 * eb @ eb)
