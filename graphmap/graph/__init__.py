@@ -2,10 +2,12 @@
 (method ``fg-batch``).
 
 One graph over the whole pass (``graphmap.graph.builder``), solved with
-Levenberg-Marquardt driven from Python (``graphmap.solvers.lm``) in two stages:
-a convex warm start (Huber on the odometer increments) and the final kernel
-(Tukey by default) from there; then marginal covariances and the output
-trajectory at the IMU rate (``graphmap.graph.densify``).
+Levenberg-Marquardt driven from Python (``graphmap.solvers.lm``) in stages, each
+started from the last (``GraphBuilder.warm_start_stages``): Huber with the pulse
+quantisation as white noise, Tukey with white quantisation (rejects a slip), then
+Tukey with per-keyframe quantisation states initialised from that solution; then
+marginal covariances and the output trajectory at the IMU rate
+(``graphmap.graph.densify``).
 """
 
 from __future__ import annotations
