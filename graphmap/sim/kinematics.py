@@ -7,8 +7,13 @@ it the IMU's motion obeys exactly (Groves 2013, Eq. 5.36 with n Earth-fixed):
     d R_nb / dt = R_nb [omega_nb_b x],  omega_ib_b = omega_nb_b + R_nb^T omega_ie_n
 
 where ``g_n(p_n)`` is normal gravity (gravitation plus centrifugal) at the point
-itself, direction along its own ellipsoid normal. The probe's body x follows the
-pipe tangent; roll is its own function of time.
+itself, direction along its own ellipsoid normal.
+
+The probe (the odometer frame ``o``: its wheels roll along the pipe) has x along
+the pipe tangent and rolls about it as a function of time. The IMU is fixed in
+the probe with the mount misalignment (thesis Section 5.4, Eq. 5.53):
+``R_nb = R_no R_bo^T`` with ``R_bo = R_bo_from_mount(pitch, heading)``, so the IMU's
+own x axis is tilted from the direction of travel by the mount angles.
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from graphmap.geodesy import LocalFrame, R_ENU_FROM_NED
+from graphmap.geodesy import LocalFrame, R_ENU_FROM_NED, R_bo_from_mount, euler_from_R_nb
 from graphmap.sim.motion import Motion
 from graphmap.sim.pipe import PipeGeometry
 
@@ -29,12 +34,13 @@ class TrueStates:
     p_n_m: np.ndarray
     v_n_m_per_s: np.ndarray
     a_n_m_per_s2: np.ndarray
-    R_nb: np.ndarray  # (N, 3, 3)
-    rph_rad: np.ndarray  # roll, pitch, heading (FRD w.r.t. NED)
+    R_nb: np.ndarray  # (N, 3, 3) IMU body
+    rph_rad: np.ndarray  # roll, pitch, heading of the IMU body (FRD w.r.t. NED of n)
     omega_nb_b_rad_per_s: np.ndarray
 
 
-def true_states(pipe: PipeGeometry, motion: Motion, t_s: np.ndarray) -> TrueStates:
+def true_states(pipe: PipeGeometry, motion: Motion, t_s: np.ndarray, mount_pitch_rad: float = 0.0,
+                mount_heading_rad: float = 0.0) -> TrueStates:
     s, sdot, sddot = motion.chainage(t_s)
     heading, pitch, dheading, dpitch = pipe.angles(s)
     roll, roll_rate = motion.roll(t_s)
@@ -42,16 +48,18 @@ def true_states(pipe: PipeGeometry, motion: Motion, t_s: np.ndarray) -> TrueStat
     p = pipe.position(s)
     v = d * sdot[:, None]
     a = d * sddot[:, None] + dd * (sdot**2)[:, None]
-    R = R_nb_from_rph(roll, pitch, heading)
+    R_no = R_nb_from_rph(roll, pitch, heading)  # the probe (odometer) frame
     # Euler-rate kinematics for z-y-x angles (Titterton & Weston Eq. 3.53)
     hdot, pdot = dheading * sdot, dpitch * sdot
-    omega = np.stack([
+    omega_no_o = np.stack([
         roll_rate - hdot * np.sin(pitch),
         pdot * np.cos(roll) + hdot * np.sin(roll) * np.cos(pitch),
         -pdot * np.sin(roll) + hdot * np.cos(roll) * np.cos(pitch),
     ], axis=-1)
-    rph = np.stack([roll, pitch, np.mod(heading, 2 * np.pi)], axis=-1)
-    return TrueStates(np.asarray(t_s, float), s, p, v, a, R, rph, omega)
+    R_bo = R_bo_from_mount(mount_pitch_rad, mount_heading_rad)
+    R = R_no @ R_bo.T
+    omega = omega_no_o @ R_bo  # omega_nb_b = R_bo^T omega_no_o (R_bo is constant)
+    return TrueStates(np.asarray(t_s, float), s, p, v, a, R, euler_from_R_nb(R), omega)
 
 
 def R_nb_from_rph(roll, pitch, heading) -> np.ndarray:

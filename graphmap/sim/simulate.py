@@ -90,7 +90,7 @@ def _pass(c: _Common, pipe: PipeGeometry, t0_s: float, slips_s, name: str,
 
     n_imu = int(np.floor(t_local_end * cfg.imu_rate_hz + 1e-9)) + 1
     t_imu_local = np.arange(n_imu) / cfg.imu_rate_hz
-    states = true_states(pipe, motion, t_imu_local)
+    states = true_states(pipe, motion, t_imu_local, c.mount_pitch_rad, c.mount_heading_rad)
     omega_b, f_b = exact_imu(states, c.frame)
     if not c.ideal:
         omega_b, f_b = corrupt_imu(omega_b, f_b, cfg.imu_rate_hz, c.imu_errors, c.draw, rng)
@@ -98,7 +98,7 @@ def _pass(c: _Common, pipe: PipeGeometry, t0_s: float, slips_s, name: str,
 
     n_odo = int(np.floor(t_local_end * cfg.odometer_rate_hz + 1e-9)) + 1
     t_odo_local = np.arange(n_odo) / cfg.odometer_rate_hz
-    odo_states = true_states(pipe, motion, t_odo_local)
+    odo_states = true_states(pipe, motion, t_odo_local, c.mount_pitch_rad, c.mount_heading_rad)
     speed = wheel_speed_o(odo_states, cfg.odometer.lever_arm_b_m, c.mount_pitch_rad, c.mount_heading_rad)
     counts = odometer_counts(t_odo_local, speed, cfg.odometer.metres_per_pulse, c.k_true,
                              0.0 if c.ideal else cfg.odometer.velocity_noise_m_per_s,

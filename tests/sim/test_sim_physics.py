@@ -132,3 +132,23 @@ def test_return_pass_ends_where_forward_began(ideal_runs):
     heading_a = fwd.truth_trajectory.rph_rad[0, 2]
     heading_b = back.truth_trajectory.rph_rad[-1, 2]
     assert abs(np.angle(np.exp(1j * (heading_b - heading_a - np.pi)))) < 1e-4
+
+
+def test_probe_moves_along_the_odometer_axis_not_the_imu_axis():
+    """Mount model (thesis Eq. 5.53): velocity is [v, 0, 0] in the odometer frame;
+    in the IMU body it leans by the mount angles."""
+    from graphmap.geodesy import R_bo_from_mount
+
+    run = simulate(load_sim_config(CONFIG), seed=9).forward  # a seed with both angles large
+    st = run.sim_truth
+    assert abs(st.mount_pitch_rad) > 1e-3 and abs(st.mount_heading_rad) > 1e-3
+    traj = run.truth_trajectory
+    moving = np.linalg.norm(traj.v_ned_m_per_s, axis=1) > 0.1
+    R_ned_b = np.array([R_ned_b_from_euler(*a) for a in traj.rph_rad[moving]])
+    v_b = np.einsum("nji,nj->ni", R_ned_b, traj.v_ned_m_per_s[moving])
+    v_o = v_b @ R_bo_from_mount(st.mount_pitch_rad, st.mount_heading_rad)
+    speed = np.linalg.norm(v_o, axis=1)
+    # 30 m of pipe subtend 5e-6 rad at the Earth's centre: local NED differs from n by that
+    assert np.max(np.abs(v_o[:, 1:]) / speed[:, None]) < 1e-5
+    lean = np.arctan2(v_b[:, 1], v_b[:, 0])  # sideways velocity in the IMU frame
+    assert np.median(lean) == pytest.approx(st.mount_heading_rad, abs=1e-4)  # o x = Rz(h) e_x in b
