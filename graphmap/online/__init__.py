@@ -1,0 +1,125 @@
+"""Online estimation with iSAM2 (method ``fg-isam2``): the operator's live view.
+
+The run is replayed as a time-ordered stream (``graphmap.online.stream``) into an
+``OnlineSmoother`` (``graphmap.online.isam2``): the batch's factor graph
+(``graphmap.graph``), one iSAM2 update per keyframe, GNSS priors entering as their
+fixes arrive (the exit fix only when the probe has reached the exit).
+
+API
+    ``estimate(run, options, graph_options) -> TrajectoryEstimate``  (method fg-isam2)
+    ``replay(run, out_dir, options, graph_options, realtime, progress) -> TrajectoryEstimate``,
+    which also writes ``OUT_DIR/online.csv`` (atomically), one row per keyframe update:
+
+    ==================  =========================================================
+    ``t``               keyframe time [s]
+    ``keyframe``        keyframe number
+    ``chainage``        path length of the live estimate so far [m]
+    ``e, n, u``         live IMU position in the run's local ENU frame [m]
+    ``sigma_e/n/u``     its marginal 1-sigma [m]
+    ``update_ms``       wall time of that keyframe's processing and iSAM2 update(s) [ms]
+    ``robust_weight``   odometer weight of the newest increment (1 full, 0 rejected)
+    ``robust_weight_min``  lowest weight over the last ``weight_window_s``
+    ``relinearized``    variables iSAM2 relinearised in the update
+    ``gnss``            fixes in the graph so far, ``+``-joined (``entry+exit``)
+    ==================  =========================================================
+
+    ``progress(live: LiveEstimate)`` is called after every keyframe update.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from graphmap import alignment as _alignment
+from graphmap.graph.options import GraphOptions
+from graphmap.io import atomic_write_text
+from graphmap.online.isam2 import METHOD, LiveEstimate, OnlineSmoother
+from graphmap.online.options import OnlineOptions
+from graphmap.online.stream import GnssEvent, ImuEvent, OdometerEvent, events, paced
+from graphmap.results import TrajectoryEstimate
+from graphmap.rundata import Run
+
+__all__ = ["METHOD", "LiveEstimate", "OnlineOptions", "OnlineSmoother", "ONLINE_CSV_COLUMNS", "estimate",
+           "online_csv", "replay", "smoother_for"]
+
+log = logging.getLogger(__name__)
+
+ONLINE_CSV = "online.csv"
+ONLINE_CSV_COLUMNS = ("t", "keyframe", "chainage", "e", "n", "u", "sigma_e", "sigma_n", "sigma_u", "update_ms",
+                      "robust_weight", "robust_weight_min", "relinearized", "gnss")
+
+
+def smoother_for(run: Run, options: OnlineOptions | None = None,
+                 graph_options: GraphOptions | None = None) -> OnlineSmoother:
+    """An OnlineSmoother set up for ``run``: its frame and still windows (run.yaml's, else
+    detected), and with heading = "alignment" the coarse alignment fg-batch uses."""
+    options = options or OnlineOptions()
+    frame = _alignment.run_frame(run)
+    windows = _alignment.stationary_windows(run)
+    al = _alignment.coarse_alignment(run, frame) if options.heading == "alignment" else None
+    return OnlineSmoother(run.config, frame, windows, options, graph_options, alignment=al)
+
+
+def run_stream(run: Run, smoother: OnlineSmoother, realtime: bool = False,
+               progress: Callable[[LiveEstimate], None] | None = None) -> TrajectoryEstimate:
+    """Drive ``smoother`` with the run's measurements; the final estimate."""
+    for ev in paced(events(run, smoother.stationary_s), realtime):
+        if isinstance(ev, ImuEvent):
+            live = smoother.add_imu(ev.t_s, ev.omega_b_rad_per_s, ev.f_b_m_per_s2)
+        elif isinstance(ev, OdometerEvent):
+            live = smoother.add_odometer(ev.t_s, ev.count)
+        elif isinstance(ev, GnssEvent):
+            live = smoother.add_gnss(ev.fix, ev.t_s)
+        else:  # pragma: no cover - events() yields only these
+            raise TypeError(type(ev))
+        if live is not None and progress is not None:
+            progress(live)
+    n_before = len(smoother.history)
+    smoother.finish()
+    if progress is not None and len(smoother.history) > n_before:
+        progress(smoother.history[-1])
+    return smoother.final_estimate()
+
+
+def estimate(run: Run, options: OnlineOptions | None = None,
+             graph_options: GraphOptions | None = None) -> TrajectoryEstimate:
+    """Method fg-isam2: the run streamed through iSAM2 as fast as possible; the final estimate."""
+    t0 = time.perf_counter()
+    sm = smoother_for(run, options, graph_options)
+    est = run_stream(run, sm)
+    return _with_runtime(est, time.perf_counter() - t0)
+
+
+def replay(run: Run, out_dir: str | Path, options: OnlineOptions | None = None,
+           graph_options: GraphOptions | None = None, realtime: bool | None = None,
+           progress: Callable[[LiveEstimate], None] | None = None) -> TrajectoryEstimate:
+    """graphmap online: replay ``run`` as a live stream (at real speed if ``realtime``, default
+    ``options.realtime``), write OUT_DIR/online.csv, return the final estimate."""
+    options = options or OnlineOptions()
+    rt = options.realtime if realtime is None else realtime
+    t0 = time.perf_counter()
+    sm = smoother_for(run, options, graph_options)
+    est = run_stream(run, sm, rt, progress)
+    atomic_write_text(Path(out_dir) / ONLINE_CSV, online_csv(sm.history))
+    return _with_runtime(est, time.perf_counter() - t0)
+
+
+def online_csv(history) -> str:
+    """online.csv text of a sequence of LiveEstimate (columns: ONLINE_CSV_COLUMNS)."""
+    lines = [",".join(ONLINE_CSV_COLUMNS)]
+    for x in history:
+        lines.append(",".join([
+            f"{x.t_s:.3f}", str(x.keyframe), f"{x.chainage_m:.4f}",
+            *(f"{v:.4f}" for v in x.p_n_m), *(f"{v:.4f}" for v in x.sigma_p_n_m),
+            f"{1e3 * x.update_time_s:.3f}", f"{x.robust_weight:.4f}", f"{x.robust_weight_min:.4f}",
+            str(x.relinearized), "+".join(x.gnss)]))
+    return "\n".join(lines) + "\n"
+
+
+def _with_runtime(est: TrajectoryEstimate, runtime_s: float) -> TrajectoryEstimate:
+    from dataclasses import replace
+
+    return replace(est, runtime_s=runtime_s)

@@ -1,0 +1,307 @@
+"""The batch's graph builder fed incrementally: ``StreamingBuilder``.
+
+``graphmap.graph.builder.GraphBuilder`` preprocesses a whole run in its constructor
+(keyframes, preintegration, odometer increments, initial values) and then hands out
+factors keyframe by keyframe. Online the run is not there yet, so this subclass
+replaces only the preprocessing: it takes the IMU samples and odometer counts as they
+arrive and computes, per keyframe interval, exactly the quantities the batch computes
+(same keyframe grid, same sample holding, the same two-pass attitude chain for the
+Earth-rate resolution, same gtsam preintegration and noise) - and inherits
+``keyframe_factors`` unchanged, so the online graph *is* the batch graph.
+
+Two differences, both on purpose:
+- GNSS priors enter when their fix arrives (``add_fix``): the exit prior only when
+  the probe has reached the exit. A fix is attached to the keyframe the batch
+  attaches it to (its time; else the middle of the first/last still window).
+- Initial values of a new keyframe are predicted from the current estimate of the
+  one before (``predicted_values``), not from whole-run dead reckoning.
+
+Still windows are known up front (run.yaml or detection over the run) - the one
+piece of look-ahead kept, as the batch's ``stillness`` needs a window's extent.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import B, Q, V, X
+
+from graphmap.config import RunConfig
+from graphmap.factors import odometer as odo
+from graphmap.geodesy import LocalFrame
+from graphmap.online.preint import preintegrate_interval, rotation_chain
+from graphmap.graph.builder import CAL_KEY, GnssPrior, GraphBuilder, OdometerStage, hold_samples
+from graphmap.graph.options import GraphOptions
+from graphmap.rundata import ImuData, OdometerData, Run
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class _Config:
+    """Stands in for ``GraphBuilder.run`` until the stream ends (the builder reads only
+    ``run.config`` while it hands out factors)."""
+
+    config: RunConfig
+
+
+class _Initial:
+    """What ``GraphBuilder`` reads of ``self.initial`` while building factors: the
+    attitude and position of the anchor keyframe (attitude prior) and the calibration."""
+
+    def __init__(self, calibration: np.ndarray):
+        self.R_nb: list[np.ndarray] = []
+        self.p_n_m: list[np.ndarray] = []
+        self.calibration = calibration
+
+
+class StreamingBuilder(GraphBuilder):
+    """GraphBuilder whose per-interval quantities grow as keyframes complete.
+
+    ``alignment``: a ``graphmap.alignment.Alignment`` at the end of the first still
+    window (``t_s``); keyframes up to it are preprocessed together (``start``), later
+    ones one at a time (``extend``)."""
+
+    def __init__(self, config: RunConfig, options: GraphOptions, frame: LocalFrame, alignment,
+                 stationary_s, imu_dt_s: float, t0_s: float):
+        # GraphBuilder.__init__ is not called: it needs the whole run.
+        self.run = _Config(config)
+        self.options = o = options
+        self.frame = frame
+        self.g_n = np.array([0.0, 0.0, -float(np.linalg.norm(frame.gravity_n_m_per_s2))])
+        self.omega_ie_n = np.asarray(frame.earth_rate_n_rad_per_s, float)
+        self.stationary_s = tuple((float(a), float(b)) for a, b in stationary_s)
+        self.step = max(1, int(round(o.keyframe_interval_s / imu_dt_s)))
+        self.imu_dt_s = float(imu_dt_s)
+        self.t0_s = float(t0_s)
+        self._alignment = alignment
+        self.gyro_bias_hat = np.asarray(alignment.gyro_bias_b_rad_per_s, float)
+        self.accel_bias_hat = np.zeros(3)
+        self.mpp = config.odometer.metres_per_pulse
+        self.density = (o.odometer_distance_noise_m_per_rts if o.odometer_distance_noise_m_per_rts is not None
+                        else config.odometer.velocity_noise_m_per_s * np.sqrt(0.01))
+        self.imu_params = self._imu_params()
+        # per keyframe
+        self.kf_index: list[int] = []
+        self.t_kf_list: list[float] = []
+        self.still_list: list[int] = []
+        self.counts: list[int] = []
+        self.R_chain0: list[np.ndarray] = []  # first-pass attitude chain (Earth rate resolved in R_al)
+        # per interval
+        self.pre: list[odo.WheelPreintegration] = []
+        self.pims: list = []
+        self.pulses: list[int] = []
+        self.distance_m: list[float] = []
+        self.distance_sigma_m = {"state": [], "none": [], "white": []}
+        self.nhc_sigma_m: list[float] = []
+        self.gnss_priors: list[GnssPrior] = []
+        self.initial = _Initial(np.array([config.odometer.scale_error, 0.0, 0.0]))
+        self.anchor = -1
+
+    # --- the keyframe grid ------------------------------------------------------------
+    @property
+    def n_keyframes(self) -> int:
+        return len(self.kf_index)
+
+    @property
+    def t_kf_s(self) -> np.ndarray:
+        return np.asarray(self.t_kf_list)
+
+    @property
+    def still_window(self) -> list[int]:
+        return self.still_list
+
+    def _still(self, t: float) -> int:
+        m = self.options.stationary_margin_s
+        for w, (a, b) in enumerate(self.stationary_s):
+            if a + m <= t <= b - m:
+                return w
+        return -1
+
+    # --- preprocessing of intervals -----------------------------------------------------
+    def hold(self, t: np.ndarray, omega_b: np.ndarray, f_b: np.ndarray) -> tuple:
+        """An interval's block (t (n+1,), held omega (n, 3), held f (n, 3)) from its raw samples,
+        the first and last being keyframes (``graphmap.graph.builder.hold_samples``)."""
+        om, f = hold_samples(t, omega_b, f_b, self.options.imu_samples, self.gyro_bias_hat)
+        return t, om[:-1], f[:-1]
+
+    def _omega_nb(self, omega_hold: np.ndarray, R_start: np.ndarray) -> np.ndarray:
+        return omega_hold - (self.gyro_bias_hat + R_start.T @ self.omega_ie_n)[None, :]
+
+    def _interval(self, t: np.ndarray, omega_hold: np.ndarray, f_hold: np.ndarray, R_start: np.ndarray):
+        """Wheel preintegration of one interval (as GraphBuilder._preintegrate): samples
+        held over [t_m, t_m+1), Earth rate resolved in R_start."""
+        return preintegrate_interval(self._omega_nb(omega_hold, R_start), f_hold, np.diff(t),
+                                     self.run.config.odometer.lever_arm_b_m, self.accel_bias_hat)
+
+    def _dR_first_pass(self, t: np.ndarray, omega_hold: np.ndarray, R_al: np.ndarray) -> np.ndarray:
+        """The interval's rotation increment with the Earth rate resolved in R_al (the
+        batch's first pass, which only chains attitudes)."""
+        return rotation_chain(self._omega_nb(omega_hold, R_al), np.diff(t))[-1]
+
+    def _add_interval(self, t, omega_hold, f_hold, count_end: int, R_start_second_pass: np.ndarray,
+                      p_start_n_m: np.ndarray | None = None):
+        if self.options.gravity_correction and p_start_n_m is not None:
+            # as GraphBuilder._gravity_anomaly_b, at the interval's start (the anomaly
+            # changes by 2e-7 rad per metre: constant over an interval)
+            dg_n = self.frame.gravity_at_n(np.asarray(p_start_n_m, float)[None])[0] - self.g_n
+            f_hold = f_hold + R_start_second_pass.T @ dg_n
+        pre = self._interval(t, omega_hold, f_hold, R_start_second_pass)
+        self.pre.append(pre)
+        pim = gtsam.PreintegratedCombinedMeasurements(
+            self.imu_params, gtsam.imuBias.ConstantBias(self.accel_bias_hat, self.gyro_bias_hat))
+        dts = np.diff(t)
+        for m in range(len(dts)):
+            pim.integrateMeasurement(f_hold[m], omega_hold[m], float(dts[m]))
+        self.pims.append(pim)
+        pulses = int(count_end - self.counts[-1])
+        self.pulses.append(pulses)
+        self.distance_m.append(pulses * self.mpp)
+        var_jitter = self.density ** 2 * pre.dt_s
+        self.distance_sigma_m["state"].append(float(np.sqrt(max(var_jitter, 1e-12))))
+        self.distance_sigma_m["none"].append(float(np.sqrt(max(var_jitter, 1e-12))))
+        self.distance_sigma_m["white"].append(float(np.sqrt(var_jitter + self.mpp ** 2 / 6.0)))
+        self.nhc_sigma_m.append(max(self.options.nonholonomic_sigma_m_per_s * pre.dt_s, 1e-6))
+        self.counts.append(int(count_end))
+
+    def _append_keyframe(self, index: int, t: float, count: int | None = None) -> None:
+        self.kf_index.append(int(index))
+        self.t_kf_list.append(float(t))
+        self.still_list.append(self._still(t))
+        if count is not None:
+            self.counts.append(int(count))
+
+    def start(self, index_t: list[tuple[int, float, int]], blocks, p_start_n_m: np.ndarray) -> None:
+        """Keyframes 0..anchor at once (the first still period, seen before the pull).
+
+        index_t: (sample index, time, odometer count) per keyframe; blocks: per interval
+        (t (n+1,), omega_hold (n, 3), f_hold (n, 3))."""
+        t_al = self._alignment.t_s
+        times = np.array([x[1] for x in index_t])
+        self.anchor = int(np.argmin(np.abs(times - t_al)))
+        if self.anchor != len(index_t) - 1:
+            raise ValueError("start() needs the keyframes up to the alignment's, and no more")
+        R_al = np.asarray(self._alignment.R_nb, float)
+        n = len(index_t)
+        # first pass: Earth rate resolved in R_al, chained backwards from the anchor
+        dR0 = [self._dR_first_pass(b[0], b[1], R_al) for b in blocks]
+        R0 = [None] * n
+        R0[-1] = R_al
+        for k in range(n - 2, -1, -1):
+            R0[k] = R0[k + 1] @ dR0[k].T
+        self.R_chain0 = list(R0)
+        self._append_keyframe(index_t[0][0], index_t[0][1], index_t[0][2])
+        for k in range(1, n):
+            self._add_interval(*blocks[k - 1], index_t[k][2], R0[k - 1], p_start_n_m)
+            self._append_keyframe(index_t[k][0], index_t[k][1])
+        # second pass: the initial attitudes, chained with the second-pass increments
+        R = [None] * n
+        R[-1] = R_al
+        for k in range(n - 2, -1, -1):
+            R[k] = R[k + 1] @ self.pre[k].dR_end.T
+        self.initial.R_nb.extend(R)
+
+    def extend(self, index: int, t_end: float, block, count_end: int, p_start_n_m: np.ndarray) -> int:
+        """Keyframe k = n_keyframes from the interval block (t, omega_hold, f_hold) ending at
+        IMU sample ``index`` (time t_end) with odometer count ``count_end``; ``p_start_n_m``
+        the current estimate of the interval's first position (gravity); returns k."""
+        R_al_prev = self.R_chain0[-1]
+        R_al_pass = self._alignment.R_nb
+        dR0 = self._dR_first_pass(block[0], block[1], np.asarray(R_al_pass, float))
+        self.R_chain0.append(R_al_prev @ dR0)
+        self._add_interval(*block, count_end, R_al_prev, p_start_n_m)
+        self._append_keyframe(index, t_end)
+        self.initial.R_nb.append(self.initial.R_nb[-1] @ self.pre[-1].dR_end)
+        return self.n_keyframes - 1
+
+    # --- GNSS -------------------------------------------------------------------------------
+    def fix_keyframe_time(self, name: str, t_s: float | None) -> float:
+        """The time whose nearest keyframe gets fix ``name`` (as GraphBuilder._assign_fix)."""
+        if t_s is not None:
+            return float(t_s)
+        w = self.stationary_s
+        if name == "entry":
+            return 0.5 * sum(w[0]) if w else self.t0_s
+        if name == "exit":
+            return 0.5 * sum(w[-1]) if w else float("inf")
+        raise ValueError(f"GNSS fix {name!r} has no time")
+
+    # --- values -------------------------------------------------------------------------------
+    def predicted_values(self, k: int, estimate: gtsam.Values, cov_v_n: np.ndarray | None = None,
+                         gate_sigma: float = 5.0, gate_speed_sigma_m_per_s: float = 0.05,
+                         stage: OdometerStage | None = None) -> tuple[gtsam.Values, float]:
+        """Initial values of keyframe k > anchor: the IMU prediction from the current
+        estimate of k-1, and the pulse fraction Q(k).
+
+        The robust kernel weighs a factor at its linearisation point, and the newest
+        velocity is known only to a few cm/s (the odometer sees mean speeds), so a new
+        increment is typically 5-20 sigma of its 2 mm jitter off the prediction: at the
+        prediction Tukey would reject it, and nothing would pull the estimate back.
+        As the batch's ``quantisation_guess`` does after its convex warm start, Q(k)
+        starts where the increment fits the prediction exactly, if the misfit passes
+        a gate of ``gate_sigma`` x its predicted sigma (the jitter, the pulse, and the
+        velocity covariance ``cov_v_n`` along body x x the interval, the speed sigma
+        capped at ``gate_speed_sigma_m_per_s``: during a slip the velocity is IMU-only
+        and its sigma grows, and an uncapped gate would let the frozen count in - the
+        slip fitted as a stop); a misfit beyond it (a slip: the count froze while the
+        IMU moved) is left in, and the kernel rejects it. So is a count that did not move
+        outside a still window while the prediction moved over two pulses (a frozen
+        wheel, whatever the gate says).
+        Returns the values and the misfit in sigmas of the gate."""
+        i = k - 1
+        pose = estimate.atPose3(X(i))
+        v = estimate.atVector(V(i))
+        bias = estimate.atConstantBias(B(i))
+        nav = self.pims[i].predict(gtsam.NavState(pose.rotation(), pose.translation(), v), bias)
+        vals = gtsam.Values()
+        vals.insert(X(k), nav.pose())
+        vals.insert(V(k), nav.velocity())
+        vals.insert(B(k), bias)
+        misfit = 0.0
+        if (stage or self.final_stage()).quantisation == "state":
+            R = pose.rotation().matrix()
+            cal = estimate.atVector(CAL_KEY)
+            e, *_ = odo.distance_error_and_jacobians(R, v, bias.accelerometer(), cal,
+                                                     self.pre[i], self.g_n, float(self.distance_m[i]))
+            q_i = estimate.atVector(Q(i))[0]
+            var = self.distance_sigma_m["state"][i] ** 2 + self.mpp ** 2 / 6.0
+            if cov_v_n is not None:
+                x_n = R[:, 0]
+                var += self.pre[i].dt_s ** 2 * min(float(x_n @ cov_v_n @ x_n), gate_speed_sigma_m_per_s ** 2)
+            misfit = abs(float(e[0])) / np.sqrt(var)
+            frozen = self.pulses[i] == 0 and self.still_list[k] < 0 and float(e[0]) > 2.0 * self.mpp
+            q_k = q_i + float(e[0]) if misfit <= gate_sigma and not frozen else q_i
+            vals.insert(Q(k), np.array([q_k]))
+        return vals, misfit
+
+    def start_values(self, p_start_n_m: np.ndarray, stage: OdometerStage | None = None) -> gtsam.Values:
+        """Initial values of keyframes 0..anchor (the probe still at the entry)."""
+        vals = gtsam.Values()
+        for k in range(self.n_keyframes):
+            R = self.initial.R_nb[k]
+            vals.insert(X(k), gtsam.Pose3(gtsam.Rot3(R), p_start_n_m))
+            vals.insert(V(k), np.zeros(3))
+            vals.insert(B(k), gtsam.imuBias.ConstantBias(self.accel_bias_hat, self.gyro_bias_hat))
+            if (stage or self.final_stage()).quantisation == "state":
+                vals.insert(Q(k), np.array([0.5 * self.mpp]))
+        vals.insert(CAL_KEY, self.initial.calibration)
+        return vals
+
+    def set_anchor_position(self, p_n_m: np.ndarray) -> None:
+        """The attitude prior's Pose3 carries a (very loose) position: the batch's initial one."""
+        self.initial.p_n_m = [np.asarray(p_n_m, float)] * (self.anchor + 1)
+
+    # --- after the stream --------------------------------------------------------------------
+    def materialise(self, imu: ImuData, odometer: OdometerData) -> None:
+        """Give the builder the whole (received) run, so that GraphBuilder's post-solve
+        helpers (densification, residuals) work as in batch."""
+        self.run = Run(self.run.config, imu, odometer, ())
+        self.omega_hold_b, self.f_hold_b = hold_samples(imu.t_s, imu.omega_b_rad_per_s, imu.f_b_m_per_s2,
+                                                        self.options.imu_samples, self.gyro_bias_hat)
+        self.kf_index = np.asarray(self.kf_index)
+        self._blocks = self._sample_blocks()
+        self.distance_m = np.asarray(self.distance_m)
+        self.distance_sigma_m = {k: np.asarray(v) for k, v in self.distance_sigma_m.items()}

@@ -1,0 +1,477 @@
+"""``OnlineSmoother``: the factor graph of ``graphmap.graph`` solved with iSAM2 while
+the run streams in (method ``fg-isam2``).
+
+Feed measurements in time order - ``add_imu``, ``add_odometer``, ``add_gnss`` - and
+read ``current()``. Keyframes lie on the batch's grid (every
+``GraphOptions.keyframe_interval_s`` of IMU samples); keyframe k is complete once a
+measurement later than its time has arrived (the stream is time-ordered, so nothing
+at or before it is still to come). Until the end of the first still period
+(levelling, gyro bias) nothing is estimated; then keyframes 0..anchor enter in one
+update, and every later keyframe in one iSAM2 update of its own:
+
+- factors and their noise come from ``graphmap.graph.builder.GraphBuilder``
+  (``StreamingBuilder``: the batch's graph, keyframe by keyframe);
+- new values are the IMU prediction from the current estimate (``pim.predict``);
+- GNSS priors enter when the fix arrives (the exit fix when the probe reaches the exit);
+  the update that takes a fix is followed by ``fix_iterations`` relinearising updates;
+- ``finish()`` ends the stream; ``final_estimate()`` iterates Gauss-Newton through
+  iSAM2 with every variable relinearised (``final_relinearisation``) and returns a
+  ``TrajectoryEstimate`` densified at the IMU rate like fg-batch's.
+
+iSAM2 keeps its linearisation point ``theta`` in C++; a CustomFactor callback gets
+it without a copy only while a Python wrapper of that very object exists, so the
+smoother holds ``isam.getLinearizationPoint()`` for its whole life (GTSAM_NOTES.md:
+about 5x faster updates).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import B, Q, V, X
+
+from graphmap.alignment import LEVEL_SIGMA_FLOOR_RAD, Alignment, level
+from graphmap.config import RunConfig
+from graphmap.factors import gnss as gnss_factors
+from graphmap.factors import odometer as odo
+from graphmap.geodesy import LocalFrame, R_nb_from_euler
+from graphmap.graph.builder import CAL_KEY, GnssPrior, kernel_weight
+from graphmap.graph.densify import densify
+from graphmap.graph.options import GraphOptions
+from graphmap.online.builder import StreamingBuilder
+from graphmap.online.options import OnlineOptions
+from graphmap.results import OdometerCalibration, RobustWeights, TrajectoryEstimate
+from graphmap.rundata import GnssFix, ImuData, OdometerData
+from graphmap.solvers.marginals import position_marginals
+from graphmap.units import DEG_TO_RAD
+
+log = logging.getLogger(__name__)
+
+METHOD = "fg-isam2"
+_EPS_T = 1e-9
+
+
+@dataclass(frozen=True)
+class LiveEstimate:
+    """The estimate of the newest keyframe right after its iSAM2 update."""
+
+    t_s: float  # keyframe time
+    keyframe: int
+    chainage_m: float  # path length of the live estimates from the first keyframe
+    p_n_m: np.ndarray  # (3,) IMU position, ENU
+    sigma_p_n_m: np.ndarray  # (3,) marginal 1-sigma (e, n, u)
+    v_n_m_per_s: np.ndarray  # (3,)
+    update_time_s: float  # wall time of this keyframe: preprocessing, iSAM2 update(s), estimate, sigma
+    robust_weight: float  # odometer weight of the newest increment (1 full .. 0 rejected), nan at the start
+    robust_weight_min: float  # lowest weight over the last OnlineOptions.weight_window_s
+    relinearized: int  # variables iSAM2 relinearised in this update
+    gnss: tuple[str, ...]  # names of the GNSS fixes in the graph so far
+
+
+def align_from_still(imu: ImuData, window: tuple[float, float], config: RunConfig, frame: LocalFrame,
+                     heading_rad: float, heading_sigma_rad: float) -> Alignment:
+    """Levelling and gyro bias from the first still window (as graphmap.alignment's coarse
+    alignment) with a given heading: what is known before the pull starts."""
+    roll, pitch, w_mean, f_mean = level(imu, window)
+    R0 = R_nb_from_euler(roll, pitch, heading_rad)
+    bias = w_mean - R0.T @ np.asarray(frame.earth_rate_n_rad_per_s, float)
+    g = float(np.linalg.norm(f_mean))
+    n_still = max(int(np.sum((imu.t_s >= window[0]) & (imu.t_s <= window[1]))), 1)
+    rate = 1.0 / float(np.median(np.diff(imu.t_s)))
+    m = config.imu
+    level_sigma = float(np.hypot(m.accel_bias_instability_m_per_s2 / g,
+                                 m.accel_noise_m_per_s2_rthz * np.sqrt(rate / n_still) / g))
+    return Alignment(float(window[1]), R0, bias, max(level_sigma, LEVEL_SIGMA_FLOOR_RAD), heading_sigma_rad)
+
+
+class OnlineSmoother:
+    """Incremental smoother of one pass (see the module docstring).
+
+    ``config``: the run's RunConfig; ``frame``: its local ENU frame
+    (``graphmap.alignment.run_frame``); ``stationary_s``: the still windows (the first
+    one ends before the pull: alignment; the last is where the exit fix belongs);
+    ``gnss_points``: name -> (p_n_m, sigma_enu_m) of the fixes as they will arrive, in
+    ``n`` - or pass ``frame`` and let ``add_gnss`` convert; ``alignment``: an
+    ``Alignment`` to use instead of levelling the first still window with
+    ``OnlineOptions.initial_heading_deg``."""
+
+    def __init__(self, config: RunConfig, frame: LocalFrame, stationary_s, options: OnlineOptions | None = None,
+                 graph_options: GraphOptions | None = None, alignment: Alignment | None = None):
+        if not stationary_s:
+            raise ValueError("the online smoother needs the first still period (levelling, gyro bias): "
+                             "give stationary_s")
+        self.config = config
+        self.frame = frame
+        self.stationary_s = tuple((float(a), float(b)) for a, b in stationary_s)
+        self.options = options or OnlineOptions()
+        self.graph_options = (graph_options or GraphOptions()).with_(
+            attitude_prior_sigma_scale=self.options.attitude_prior_sigma_scale)
+        self._given_alignment = alignment
+        # measurement buffers
+        self._t: list[float] = []
+        self._omega: list[np.ndarray] = []
+        self._f: list[np.ndarray] = []
+        self._od_t: list[float] = []
+        self._od_count: list[int] = []
+        self._fixes: dict[str, tuple[float, np.ndarray, np.ndarray]] = {}  # name -> (t_target, p, sigma)
+        self._pending: list[str] = []
+        self._in_graph: list[str] = []
+        self._gnss_priors: list[GnssPrior] = []
+        # solver state
+        self.builder: StreamingBuilder | None = None
+        self._isam: gtsam.ISAM2 | None = None
+        self._theta = None
+        self._graph = gtsam.NonlinearFactorGraph()  # every factor added (final marginals)
+        self._next_index = 0  # IMU sample index of the next keyframe
+        self._prelude: list[tuple[int, float, int]] = []
+        self._live: list[LiveEstimate] = []
+        self._chainage = 0.0
+        self._finished = False
+        self._final: TrajectoryEstimate | None = None
+        self._update_count = 0
+        self._misfit: list[float] = []
+        self._runtime_s = 0.0
+
+    # --- measurements --------------------------------------------------------------------
+    def add_imu(self, t_s: float, omega_b_rad_per_s, f_b_m_per_s2) -> LiveEstimate | None:
+        """One IMU sample (FRD body). Returns the new live estimate if a keyframe completed."""
+        out = self._advance(t_s)
+        if self._t and t_s <= self._t[-1]:
+            raise ValueError(f"IMU sample at {t_s} s is not after the previous one ({self._t[-1]} s)")
+        self._t.append(float(t_s))
+        self._omega.append(np.asarray(omega_b_rad_per_s, float))
+        self._f.append(np.asarray(f_b_m_per_s2, float))
+        return out
+
+    def add_odometer(self, t_s: float, count: int) -> LiveEstimate | None:
+        """One cumulative pulse count."""
+        out = self._advance(t_s)
+        self._od_t.append(float(t_s))
+        self._od_count.append(int(count))
+        return out
+
+    def add_gnss(self, fix: GnssFix, t_s: float | None = None) -> LiveEstimate | None:
+        """A GNSS fix, at stream time ``t_s`` (default: the fix's own time, else now). It is
+        tied to the keyframe nearest its time (entry/exit without a time: the middle of
+        the first/last still window); if that keyframe exists already, at once."""
+        now = t_s if t_s is not None else (fix.t_s if fix.t_s is not None else (self._t[-1] if self._t else 0.0))
+        out = self._advance(now)
+        if fix.t_s is None and fix.name not in ("entry", "exit"):
+            log.warning("GNSS fix %r has neither a time nor is it entry/exit: not used", fix.name)
+            return out
+        p = self.frame.geodetic_to_enu(fix.lat_deg, fix.lon_deg, fix.h_m)
+        if fix.t_s is not None:
+            t_target = float(fix.t_s)
+        elif fix.name == "entry":
+            t_target = 0.5 * sum(self.stationary_s[0])
+        else:
+            t_target = 0.5 * sum(self.stationary_s[-1]) if len(self.stationary_s) > 1 else float("inf")
+        self._fixes[fix.name] = (t_target, np.asarray(p, float), np.asarray(fix.sigma_enu_m, float))
+        self._pending.append(fix.name)
+        if self._isam is not None and self._attach_due_fixes():
+            return self._relinearise_after_fix() or out
+        return out
+
+    # --- results ---------------------------------------------------------------------------
+    def current(self) -> LiveEstimate | None:
+        """The newest keyframe's estimate (None before the first still period ended)."""
+        return self._live[-1] if self._live else None
+
+    @property
+    def history(self) -> tuple[LiveEstimate, ...]:
+        """Every live estimate so far, one per keyframe update."""
+        return tuple(self._live)
+
+    def finish(self) -> LiveEstimate | None:
+        """End of the stream: the last keyframe (the last IMU sample, if at least half a
+        keyframe interval after the previous one, as the batch's grid)."""
+        if self._finished:
+            return self.current()
+        out = self._advance(float("inf"))
+        n = len(self._t)
+        if self.builder is not None and n - 1 > self.builder.kf_index[-1]:
+            rest = n - 1 - self.builder.kf_index[-1]
+            if rest >= self.builder.step / 2:
+                out = self._process(n - 1) or out
+            else:
+                log.info("last %d IMU sample(s) after the last keyframe not used", rest)
+        self._finished = True
+        return out
+
+    def final_estimate(self) -> TrajectoryEstimate:
+        """The whole trajectory after the stream (calls ``finish`` if needed)."""
+        if self._final is not None:
+            return self._final
+        self.finish()
+        if self._isam is None:
+            raise ValueError("the stream ended before the first still period did: nothing estimated")
+        t_start = time.perf_counter()
+        o = self.options
+        notes = [f"iSAM2: {self._update_count} updates, {self.builder.n_keyframes} keyframes"]
+        if o.final_relinearisation:
+            # force_relinearize: every variable whose delta exceeds its threshold, whatever
+            # relinearize_skip; iterate until none does (the rest is the linear solve's)
+            up = gtsam.ISAM2UpdateParams()
+            up.force_relinearize = True
+            it, relin = 0, -1
+            while it < o.final_max_iterations and relin != 0:
+                relin = self._isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), up).getVariablesRelinearized()
+                it += 1
+            notes.append(f"final relinearisation: {it} iSAM2 update(s), {relin} variable(s) relinearised in the last"
+                         f"{'' if relin == 0 else ' (not converged)'}")
+        sol = self._isam.calculateBestEstimate()  # full back-substitution (no wildfire)
+        b = self.builder
+        K = b.n_keyframes
+        R_kf = np.array([sol.atPose3(X(k)).rotation().matrix() for k in range(K)])
+        p_kf = np.array([sol.atPose3(X(k)).translation() for k in range(K)])
+        v_kf = np.array([sol.atVector(V(k)) for k in range(K)])
+        biases = [sol.atConstantBias(B(k)) for k in range(K)]
+        ba = np.array([x.accelerometer() for x in biases])
+        bg = np.array([x.gyroscope() for x in biases])
+        cal = sol.atVector(CAL_KEY)
+        sigma_kf, cal_sigma = None, (None, None, None)
+        if o.final_marginals:
+            m = position_marginals(self._graph, sol, [X(k) for k in range(K)], [CAL_KEY])
+            sigma_kf = np.sqrt(np.maximum(np.diagonal(m.cov_p_n_m2, axis1=1, axis2=2), 0.0))
+            cal_sigma = tuple(float(s) for s in np.sqrt(np.diag(m.cov_other[CAL_KEY])))
+        b.materialise(ImuData(np.asarray(self._t), np.asarray(self._omega), np.asarray(self._f)),
+                      OdometerData(np.asarray(self._od_t), np.asarray(self._od_count, np.int64)))
+        b.gnss_priors = list(self._gnss_priors)
+        go = self.graph_options
+        r = b.distance_residuals(sol)
+        w = kernel_weight(go.odometer_kernel, go.odometer_kernel_threshold, r)
+        t_mid = 0.5 * (b.t_kf_s[:-1] + b.t_kf_s[1:])
+        rejected = int(np.sum(w < 0.5))
+        if rejected:
+            notes.append(f"{rejected} odometer increment(s) down-weighted below 0.5 (slip?)")
+        missing = [name for name in ("entry", "exit") if name not in self._in_graph]
+        if missing:
+            notes.append(f"no {' or '.join(missing)} fix in the graph")
+        step_out = max(1, int(round(go.output_interval_s / b.imu_dt_s)))
+        t_out, p_out, v_out, R_out, s_out = densify(b, R_kf, p_kf, v_kf, ba, bg, sigma_kf, step_out)
+        self._runtime_s += time.perf_counter() - t_start
+        self._final = TrajectoryEstimate(
+            method=METHOD, frame=self.frame, t_s=t_out, p_n_m=p_out, v_n_m_per_s=v_out, R_nb=R_out,
+            sigma_p_n_m=s_out,
+            calibration=OdometerCalibration(float(cal[0]), float(cal[1]), float(cal[2]), *cal_sigma),
+            robust_weights=RobustWeights(t_mid, w), stationary_s=self.stationary_s, runtime_s=self._runtime_s,
+            notes=tuple(notes))
+        return self._final
+
+    # --- the stream -----------------------------------------------------------------------------
+    def _imu_dt(self) -> float:
+        return float(np.median(np.diff(self._t[: min(len(self._t), 1001)])))
+
+    def _advance(self, t_now: float) -> LiveEstimate | None:
+        """Process every keyframe whose time is before ``t_now``."""
+        out = None
+        while True:
+            if self._finished:
+                return out
+            if len(self._t) < 2:
+                return out
+            if self.builder is None and self._step is None:
+                self._step = max(1, int(round(self.graph_options.keyframe_interval_s / self._imu_dt())))
+            idx = self._next_index
+            if idx >= len(self._t) or not (t_now > self._t[idx] + _EPS_T):
+                return out
+            out = self._process(idx) or out
+
+    _step: int | None = None
+
+    def _count_at(self, t: float) -> int:
+        i = int(np.searchsorted(self._od_t, t + _EPS_T, side="right")) - 1
+        if not self._od_count:
+            return 0
+        return self._od_count[max(i, 0)]
+
+    def _block(self, i0: int, i1: int):
+        return self.builder.hold(np.asarray(self._t[i0:i1 + 1]), np.asarray(self._omega[i0:i1 + 1]),
+                                 np.asarray(self._f[i0:i1 + 1]))
+
+    def _process(self, idx: int) -> LiveEstimate | None:
+        """Keyframe at IMU sample ``idx`` (its time has passed)."""
+        t0 = time.perf_counter()
+        t_kf = self._t[idx]
+        count = self._count_at(t_kf)
+        step = self._step
+        self._next_index = idx + step
+        if self.builder is None:
+            self._prelude.append((idx, t_kf, count))
+            t_al = self._alignment_time()
+            if t_kf < t_al - 0.5 * step * self._imu_dt() + _EPS_T:
+                return None
+            return self._start(t0)
+        b = self.builder
+        i0 = b.kf_index[-1]
+        prev = self._estimate_at(b.n_keyframes - 1)
+        k = b.extend(idx, t_kf, self._block(i0, idx), count, prev.atPose3(X(b.n_keyframes - 1)).translation())
+        graph = b.keyframe_factors(k)
+        cov_v = self._isam.marginalCovariance(V(k - 1))
+        values, misfit = b.predicted_values(k, prev, cov_v, self.options.slip_gate_sigma,
+                                            self.options.slip_gate_speed_sigma_m_per_s)
+        self._misfit.append(misfit)
+        fixed = self._attach_due_fixes(graph=graph)
+        return self._update(graph, values, k, t0, fixed)
+
+    def _alignment_time(self) -> float:
+        if self._given_alignment is not None:
+            return self._given_alignment.t_s
+        return self.stationary_s[0][1]
+
+    def _start(self, t0: float) -> LiveEstimate:
+        """Keyframes 0..anchor: alignment, preprocessing, first iSAM2 update."""
+        o = self.options
+        dt = self._imu_dt()
+        al = self._given_alignment
+        if al is None:
+            imu = ImuData(np.asarray(self._t), np.asarray(self._omega), np.asarray(self._f))
+            s = self.graph_options.attitude_prior_sigma_scale
+            al = align_from_still(imu, self.stationary_s[0], self.config, self.frame,
+                                  o.initial_heading_deg * DEG_TO_RAD,
+                                  o.heading_sigma_deg * DEG_TO_RAD / (s if s > 0 else 1.0))
+        self.alignment = al
+        b = self.builder = StreamingBuilder(self.config, self.graph_options, self.frame, al, self.stationary_s,
+                                            dt, self._t[0])
+        blocks = [self._block(a[0], c[0]) for a, c in zip(self._prelude[:-1], self._prelude[1:])]
+        lever = np.asarray(self.config.gnss.lever_arm_b_m, float)
+        entry = self._fixes.get("entry")
+        p_start = entry[1] - np.asarray(al.R_nb, float) @ lever if entry else np.zeros(3)
+        b.start(self._prelude, blocks, p_start)
+        p_start = entry[1] - b.initial.R_nb[0] @ lever if entry else np.zeros(3)
+        b.set_anchor_position(p_start)
+        graph = gtsam.NonlinearFactorGraph()
+        for k in range(b.n_keyframes):
+            graph.push_back(b.keyframe_factors(k))
+        values = b.start_values(p_start)
+        fixed = self._attach_due_fixes(graph=graph)
+        p = gtsam.ISAM2Params()
+        th = gtsam.ISAM2ThresholdMap()
+        th.insert(("x", np.array([o.relinearize_rot_rad] * 3 + [o.relinearize_pos_m] * 3)))
+        th.insert(("v", np.full(3, o.relinearize_vel_m_per_s)))
+        th.insert(("b", np.full(6, o.relinearize_bias)))
+        th.insert(("c", np.full(3, o.relinearize_other)))
+        th.insert(("q", np.full(1, o.relinearize_other)))
+        p.setRelinearizeThreshold(th)
+        p.relinearizeSkip = o.relinearize_skip
+        p.setFactorization(o.factorization)
+        p.setOptimizationParams(gtsam.ISAM2GaussNewtonParams(o.wildfire_threshold))
+        self._isam = gtsam.ISAM2(p)
+        return self._update(graph, values, b.n_keyframes - 1, t0, fixed, first=True)
+
+    def _attach_due_fixes(self, graph: gtsam.NonlinearFactorGraph | None = None) -> bool:
+        """Add the GNSS priors whose keyframe has arrived (the newest one, or one already
+        passed for a late fix) to ``graph`` (None: straight to iSAM2). True if any was added."""
+        b = self.builder
+        if b is None or not self._pending:
+            return False
+        t_kf = b.t_kf_s
+        half = 0.5 * b.step * b.imu_dt_s
+        own = graph is None
+        g = gtsam.NonlinearFactorGraph() if own else graph
+        lever = self.config.gnss.lever_arm_b_m
+        added = False
+        for name in list(self._pending):
+            t_target, p, sigma = self._fixes[name]
+            if t_kf[-1] + half < t_target - _EPS_T:
+                continue  # its keyframe is still to come
+            k = int(np.argmin(np.abs(t_kf - t_target)))
+            g.add(gnss_factors.gnss_factor(X(k), p, lever, sigma))
+            self._gnss_priors.append(GnssPrior(name, k, p, sigma))
+            self._pending.remove(name)
+            self._in_graph.append(name)
+            log.info("GNSS fix %r enters at keyframe %d (t = %.1f s)", name, k, t_kf[k])
+            added = True
+        if added and own:
+            self._graph.push_back(g)
+            self._isam.update(g, gtsam.Values())
+            self._update_count += 1
+        return added
+
+    def _relinearise_after_fix(self) -> LiveEstimate | None:
+        t0 = time.perf_counter()
+        for _ in range(self.options.fix_iterations):
+            self._isam.update()
+            self._update_count += 1
+        k = self.builder.n_keyframes - 1
+        return self._record(k, t0, 0)
+
+    def _update(self, graph, values, k: int, t0: float, fixed: bool, first: bool = False) -> LiveEstimate:
+        self._graph.push_back(graph)
+        res = self._isam.update(graph, values)
+        self._update_count += 1
+        if first:
+            self._theta = self._isam.getLinearizationPoint()  # keep alive: callbacks see it by reference
+        relin = res.getVariablesRelinearized()
+        if fixed:
+            for _ in range(self.options.fix_iterations):
+                relin += self._isam.update().getVariablesRelinearized()
+                self._update_count += 1
+        return self._record(k, t0, relin)
+
+    def _estimate_at(self, k: int) -> gtsam.Values:
+        isam = self._isam
+        v = gtsam.Values()
+        v.insert(X(k), isam.calculateEstimatePose3(X(k)))
+        v.insert(V(k), isam.calculateEstimateVector(V(k)))
+        v.insert(B(k), isam.calculateEstimateConstantBias(B(k)))
+        if self.builder.final_stage().quantisation == "state":
+            v.insert(Q(k), isam.calculateEstimateVector(Q(k)))
+        v.insert(CAL_KEY, isam.calculateEstimateVector(CAL_KEY))
+        return v
+
+    def _weights(self, k: int) -> tuple[float, float]:
+        """Robust weights of the odometer increments ending in the last weight window, at
+        the current estimate: (newest, lowest)."""
+        b = self.builder
+        if k < 1:
+            return float("nan"), float("nan")
+        go = self.graph_options
+        isam = self._isam
+        t_kf = b.t_kf_list
+        cal = isam.calculateEstimateVector(CAL_KEY)
+        q_state = b.final_stage().quantisation == "state"
+        ws = []
+        i = k - 1
+        q_next = isam.calculateEstimateVector(Q(k))[0] if q_state else 0.0
+        while i >= 0 and t_kf[k] - t_kf[i + 1] <= self.options.weight_window_s:
+            pose = isam.calculateEstimatePose3(X(i))
+            z = float(b.distance_m[i])
+            q_i = 0.0
+            if q_state:
+                q_i = isam.calculateEstimateVector(Q(i))[0]
+                z += q_next - q_i
+            e, *_ = odo.distance_error_and_jacobians(pose.rotation().matrix(), isam.calculateEstimateVector(V(i)),
+                                                     isam.calculateEstimateConstantBias(B(i)).accelerometer(),
+                                                     cal, b.pre[i], b.g_n, z)
+            r = e[0] / b.distance_sigma_m[b.final_stage().quantisation][i]
+            ws.append(float(kernel_weight(go.odometer_kernel, go.odometer_kernel_threshold, np.array([r]))[0]))
+            q_next = q_i
+            i -= 1
+        return ws[0], min(ws)
+
+    def _record(self, k: int, t0: float, relin: int) -> LiveEstimate:
+        isam = self._isam
+        pose = isam.calculateEstimatePose3(X(k))
+        R = pose.rotation().matrix()
+        p = np.asarray(pose.translation(), float)
+        cov = isam.marginalCovariance(X(k))[3:, 3:]
+        sigma = np.sqrt(np.maximum(np.diag(R @ cov @ R.T), 0.0))
+        v = np.asarray(isam.calculateEstimateVector(V(k)), float)
+        if k > 0 and self._live and self._live[-1].keyframe == k - 1:
+            p_prev = np.asarray(isam.calculateEstimatePose3(X(k - 1)).translation(), float)
+            self._chainage += float(np.linalg.norm(p - p_prev))
+        w_new, w_min = self._weights(k)
+        dt = time.perf_counter() - t0
+        self._runtime_s += dt
+        live = LiveEstimate(t_s=float(self.builder.t_kf_list[k]), keyframe=k, chainage_m=self._chainage, p_n_m=p,
+                            sigma_p_n_m=sigma, v_n_m_per_s=v, update_time_s=dt, robust_weight=w_new,
+                            robust_weight_min=w_min, relinearized=int(relin), gnss=tuple(self._in_graph))
+        self._live.append(live)
+        return live
+
+

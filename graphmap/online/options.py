@@ -1,0 +1,155 @@
+"""Options of the online estimator (``OnlineOptions``, method ``fg-isam2``): every field
+documented, units in the names. The factor graph itself is the batch's
+(``graphmap.graph.GraphOptions``); these options only say how iSAM2 solves it as
+the run streams in. ``OnlineOptions.from_dict`` rejects unknown keys."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+
+from graphmap.errors import InputError
+
+HEADINGS = ("alignment", "given")
+FACTORIZATIONS = ("CHOLESKY", "QR")
+
+
+@dataclass(frozen=True)
+class OnlineOptions:
+    # --- relinearisation -------------------------------------------------------------
+    relinearize_rot_rad: float = 1e-3
+    """iSAM2 relinearises a variable when its delta exceeds the threshold of its letter,
+    and a robust (Tukey) factor is weighted at its linearisation point, so the
+    thresholds bound how far a weight can lag. Attitude part of X [rad]: 1e-3 rad
+    tilts the gravity term of a 1 s odometer increment by ~5 mm only through roll and
+    pitch, which the IMU holds to 1e-4; the heading, which drifts with every update
+    until the exit fix, leaves it unchanged. Measured: 2e-4 relinearises every
+    variable at every update (5x the work) for the same answer."""
+    relinearize_pos_m: float = 0.1
+    """Position part of X [m]: the factors are linear in position given the attitude."""
+    relinearize_vel_m_per_s: float = 1e-3
+    """V [m/s]: 1 mm/s moves a 1 s increment by 1 mm, half its sigma (measured: 1e-2
+    lets stale Tukey weights bend the final answer by 3.5 cm)."""
+    relinearize_bias: float = 1e-3
+    """B (accelerometer [m/s^2] and gyro [rad/s] alike): gtsam's IMU factor corrects bias
+    changes to first order itself, the odometer factors are linear in the bias."""
+    relinearize_other: float = 1e-3
+    """C (k, mount pitch, mount heading) and Q (pulse fraction [m]): both enter linearly
+    or nearly so."""
+    relinearize_skip: int = 1
+    """Check for relinearisation every this many updates (1: every keyframe)."""
+    factorization: str = "CHOLESKY"
+    """iSAM2 factorisation: CHOLESKY (fast) or QR (more robust to ill-conditioning;
+    measured about 1.5x slower here)."""
+    wildfire_threshold: float = 1e-3
+    """Gauss-Newton wildfire threshold of the partial back-substitution."""
+
+    slip_gate_sigma: float = 5.0
+    """A new odometer increment whose misfit to the IMU prediction is within this many
+    predicted sigmas (newest velocity, jitter, pulse) starts with its pulse fraction
+    fitted to it (the factor enters with full weight); beyond it (a slip) it starts
+    with its misfit and the robust kernel rejects it (see StreamingBuilder.predicted_values)."""
+
+    slip_gate_speed_sigma_m_per_s: float = 0.03
+    """Cap on the speed sigma in that gate: during a slip the velocity is IMU-only and
+    its sigma grows; uncapped, the gate would soon let a frozen count in (the slip
+    fitted as a stop)."""
+
+    # --- GNSS fixes and the end of the run ---------------------------------------------
+    fix_iterations: int = 3
+    """Extra iSAM2 updates (without new factors) right after a GNSS fix enters, so the
+    snap to the fix is relinearised at once (counted in that keyframe's update time)."""
+    final_relinearisation: bool = True
+    """After the last keyframe, iterate iSAM2 updates with relinearisation forced (every
+    variable whose delta exceeds its threshold, whatever relinearize_skip) until none
+    does, at most final_max_iterations (off: the last incremental estimate)."""
+    final_max_iterations: int = 10
+    final_marginals: bool = True
+    """Marginal position sigmas of every keyframe in the final estimate (as fg-batch)."""
+
+    # --- initial heading ---------------------------------------------------------------
+    heading: str = "alignment"
+    """Where the initial heading comes from: "alignment" - graphmap.alignment's coarse
+    alignment (the bearing of the entry->exit chord matched by dead reckoning: it needs
+    the exit point's position, i.e. a pipe whose ends are known before the pull; the
+    exit fix's prior itself still enters only when the probe arrives, and fg-batch uses
+    the same alignment); "given" - initial_heading_deg with heading_sigma_deg (an
+    unknown heading: the plan position is then a shape rotated about the entry until
+    the exit fix fixes it). Roll, pitch and gyro bias come from the first still period
+    either way."""
+    initial_heading_deg: float = 0.0
+    """Heading (clockwise from north) of the body x axis at the end of the first still
+    period, for heading = "given"."""
+    heading_sigma_deg: float = 180.0
+    """1-sigma of that heading for heading = "given" (the attitude prior's heading sigma;
+    GraphOptions.attitude_prior_sigma_scale is not applied to it)."""
+
+    attitude_prior_sigma_scale: float = 1.0
+    """Replaces GraphOptions.attitude_prior_sigma_scale online (fg-batch: 10, a prior the
+    exit fix overrides). Until the exit fix the heading is known only from this prior
+    and, nonlinearly, from the Earth rate the still periods see; at 50 deg the
+    Gauss-Newton steps of iSAM2 swing the whole plan by metres from one update to the
+    next in the exit's still window (measured), at the alignment's own 5 deg they do
+    not. Its pull on the final answer against the exit fix is ~(1 mrad / 5 deg)^2:
+    below 0.1 mm."""
+
+    # --- live output ----------------------------------------------------------------------
+    weight_window_s: float = 10.0
+    """robust_weight_min of a live estimate: the lowest odometer weight (at the current
+    estimate) over the increments of this last stretch of time."""
+    realtime: bool = False
+    """Replay at the speed of the recording (a live pull); default as fast as possible."""
+
+    def __post_init__(self) -> None:
+        if self.heading not in HEADINGS:
+            raise ValueError(f"heading: {self.heading!r} is not one of {', '.join(HEADINGS)}")
+        if self.factorization not in FACTORIZATIONS:
+            raise ValueError(f"factorization: {self.factorization!r} is not one of {', '.join(FACTORIZATIONS)}")
+        for name in ("relinearize_rot_rad", "relinearize_pos_m", "relinearize_vel_m_per_s", "relinearize_bias",
+                     "relinearize_other", "slip_gate_sigma", "attitude_prior_sigma_scale", "slip_gate_speed_sigma_m_per_s", "heading_sigma_deg", "weight_window_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive")
+        for name in ("relinearize_skip", "final_max_iterations"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1")
+        if self.fix_iterations < 0:
+            raise ValueError("fix_iterations must not be negative")
+
+    def with_(self, **changes) -> "OnlineOptions":
+        return replace(self, **changes)
+
+    @classmethod
+    def from_dict(cls, d: dict | None, path: str | Path | None = None) -> "OnlineOptions":
+        """Options from a mapping (e.g. the ``online`` section of a config file). Unknown
+        keys and ill-typed values raise ``InputError`` naming ``path``."""
+        d = dict(d or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise InputError(path, None, f"unknown online option(s): {', '.join(unknown)}"
+                             f" (known: {', '.join(sorted(known))})")
+        kwargs = {}
+        for key, value in d.items():
+            default = getattr(cls, key)
+            try:
+                if isinstance(default, bool):
+                    if not isinstance(value, bool):
+                        raise TypeError("expected true or false")
+                elif isinstance(default, int):
+                    if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
+                        raise TypeError("expected an integer")
+                    value = int(value)
+                elif isinstance(default, float):
+                    if isinstance(value, bool) or not isinstance(value, (int, float)):
+                        raise TypeError("expected a number")
+                    value = float(value)
+                elif isinstance(default, str):
+                    if not isinstance(value, str):
+                        raise TypeError("expected a string")
+            except TypeError as exc:
+                raise InputError(path, None, f"online option {key}: {value!r}: {exc}") from None
+            kwargs[key] = value
+        try:
+            return cls(**kwargs)
+        except ValueError as exc:
+            raise InputError(path, None, str(exc)) from None
