@@ -44,7 +44,7 @@ class Alignment:
 
     t_s: float
     R_nb: np.ndarray  # ENU <- FRD
-    gyro_bias_b_rad_per_s: np.ndarray
+    gyro_bias_b_rad_per_s: np.ndarray  # from the still period (a measurement; use for priors)
     level_sigma_rad: float
     heading_sigma_rad: float
 
@@ -142,23 +142,34 @@ def dead_reckon(run: Run, frame: LocalFrame, t0_s: float, R_nb0: np.ndarray,
     idx = np.arange(0, len(t), DEAD_RECKONING_BLOCK)
     if idx[-1] != len(t) - 1:
         idx = np.append(idx, len(t) - 1)
+    # body increments per block (the Earth rate, constant in n, is applied on the left:
+    # dR/dt = R [omega_ib_b x] - [omega_ie_n x] R)
+    cw = np.vstack([np.zeros((1, 3)), np.cumsum(w * dt[:, None], axis=0)])
+    phi = cw[idx[1:]] - cw[idx[:-1]]
+    Phi, Half = _exp_so3_batch(phi), _exp_so3_batch(0.5 * phi)
+    Rs = np.empty((len(idx), 3, 3))
     R = np.array(R_nb0, float)
-    Rs, ps = [R], [np.zeros(3)]
-    for a, b in zip(idx[:-1], idx[1:]):
-        phi = (w[a:b] * dt[a:b, None]).sum(axis=0) - R.T @ omega_ie_n * (t[b] - t[a])
-        R_mid = R @ _exp_so3(0.5 * phi)
-        ps.append(ps[-1] + R_mid[:, 0] * (distance[b] - distance[a]))
-        R = R @ _exp_so3(phi)
-        Rs.append(R)
-    return t[idx], np.array(ps), np.array(Rs)
+    Rs[0] = R
+    for k in range(len(phi)):
+        R = R @ Phi[k]
+        Rs[k + 1] = R
+    Rs = _exp_so3_batch(-np.outer(t[idx] - t[0], omega_ie_n)) @ Rs
+    heading_x = (Rs[:-1] @ Half)[:, :, 0]  # body x at mid-block
+    ps = np.vstack([np.zeros(3), np.cumsum(heading_x * np.diff(distance[idx])[:, None], axis=0)])
+    return t[idx], ps, Rs
 
 
-def _exp_so3(phi: np.ndarray) -> np.ndarray:
-    a = float(np.linalg.norm(phi))
-    K = np.array([[0, -phi[2], phi[1]], [phi[2], 0, -phi[0]], [-phi[1], phi[0], 0]])
-    if a < 1e-9:
-        return np.eye(3) + K + 0.5 * K @ K
-    return np.eye(3) + np.sin(a) / a * K + (1 - np.cos(a)) / a**2 * K @ K
+def _exp_so3_batch(phi: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula for (N, 3) rotation vectors -> (N, 3, 3)."""
+    a = np.linalg.norm(phi, axis=1)
+    K = np.zeros((len(phi), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -phi[:, 2], phi[:, 1], -phi[:, 0]
+    K = K - np.swapaxes(K, 1, 2)
+    small = a < 1e-9
+    a_safe = np.where(small, 1.0, a)
+    s1 = np.where(small, 1.0, np.sin(a_safe) / a_safe)
+    s2 = np.where(small, 0.5, (1 - np.cos(a_safe)) / a_safe**2)
+    return np.eye(3) + s1[:, None, None] * K + s2[:, None, None] * (K @ K)
 
 
 def coarse_alignment(run: Run, frame: LocalFrame) -> Alignment:
@@ -171,22 +182,29 @@ def coarse_alignment(run: Run, frame: LocalFrame) -> Alignment:
     first = windows[0]
     roll, pitch, w_mean, f_mean = level(run.imu, first)
     p_entry, _ = gnss_point_n(run, frame, "entry")
-    p_exit, sig_exit = gnss_point_n(run, frame, "exit")
+    p_exit, _ = gnss_point_n(run, frame, "exit")
     lever_b = run.config.gnss.lever_arm_b_m
     omega_ie_n = frame.earth_rate_n_rad_per_s
-    heading = 0.0
-    for _ in range(3):  # the Earth-rate and lever-arm terms depend on the heading: iterate
+    end_window = windows[-1] if len(windows) > 1 and windows[-1][0] > first[1] else None
+
+    def misclosure(heading: float) -> np.ndarray:
+        """Horizontal (e, n) miss of the dead-reckoned exit point from the exit fix."""
         R0 = R_nb_from_euler(roll, pitch, heading)
         bias = w_mean - R0.T @ omega_ie_n
         t, p_dr, R_dr = dead_reckon(run, frame, first[1], R0, bias)
-        end = len(windows) > 1 and windows[-1][0] > first[1]
-        k_end = int(np.searchsorted(t, windows[-1][0])) if end else len(t) - 1
-        k_end = min(k_end, len(t) - 1)
-        chord_dr = (p_dr[k_end] + R_dr[k_end] @ lever_b) - (p_dr[0] + R0 @ lever_b)
-        chord_gnss = p_exit - p_entry
-        bearing_dr = np.arctan2(chord_dr[0], chord_dr[1])  # clockwise from north (ENU: x east, y north)
-        bearing_gnss = np.arctan2(chord_gnss[0], chord_gnss[1])
-        heading = float(np.mod(heading + bearing_gnss - bearing_dr, 2 * np.pi))
+        k_end = min(int(np.searchsorted(t, end_window[0])) if end_window else len(t) - 1, len(t) - 1)
+        exit_dr = p_entry + (p_dr[k_end] + R_dr[k_end] @ lever_b) - (p_dr[0] + R0 @ lever_b)
+        return (exit_dr - p_exit)[:2]
+
+    # rotate the chord onto the fixes' bearing; iterate for the heading-dependent
+    # Earth-rate and lever-arm terms. (Only the bearing is used: the chord's length
+    # carries the odometer's scale error and any slip.)
+    heading = 0.0
+    chord_gnss = p_exit - p_entry
+    for _ in range(3):
+        chord_dr = misclosure(heading) + chord_gnss[:2]
+        heading = float(np.mod(heading + np.arctan2(chord_gnss[0], chord_gnss[1])
+                               - np.arctan2(chord_dr[0], chord_dr[1]), 2 * np.pi))
     R0 = R_nb_from_euler(roll, pitch, heading)
     bias = w_mean - R0.T @ omega_ie_n
     g = float(np.linalg.norm(f_mean))
