@@ -83,7 +83,7 @@ def estimate(run: Run, method: str, options: EkfOptions | None = None) -> Trajec
     windows = alignment.stationary_windows(run)
     setup = _forward_setup(run, frame, align, windows, variant, options)
     out = filters.run_filter(setup)
-    P_nav = filters.covariance_at(out, out.t_s)
+    P = filters.covariance_at(out, out.t_s)
     notes = [f"heading seeded from the entry->exit geometry: "
              f"{np.degrees(euler_from_R_nb(align.R_nb)[2]):.2f} deg"]
     if variant.forward_backward:
@@ -92,11 +92,12 @@ def estimate(run: Run, method: str, options: EkfOptions | None = None) -> Trajec
                      for g in setup.gnss)
         backward = filters.unreverse_output(filters.run_filter(
             filters.reverse_setup(setup, start, gyro_bias, accel_bias, gnss)))
-        out, P_nav = filters.combine(out, backward)
-        notes.append("forward-backward: two-filter (Fraser-Potter) fusion of attitude, velocity, position")
+        out, P = filters.combine(out, backward)
+        notes.append("forward-backward: two-filter (Fraser-Potter) fusion of attitude, position and mount "
+                     "(jointly) and velocity")
     runtime = time.perf_counter() - t0
     log.info("%s: %d epochs in %.2f s", method, len(out.t_s), runtime)
-    return _to_estimate(method, frame, out, P_nav, run, variant, windows, runtime, tuple(notes))
+    return _to_estimate(method, frame, out, P, run, variant, windows, runtime, tuple(notes))
 
 
 # --- setting up a pass ---------------------------------------------------------------
@@ -207,13 +208,13 @@ def _backward_start(run: Run, frame: LocalFrame, align: alignment.Alignment,
 
 
 # --- output ----------------------------------------------------------------------------
-def _to_estimate(method: str, frame: LocalFrame, out: filters.FilterOutput, P_nav: np.ndarray, run: Run,
+def _to_estimate(method: str, frame: LocalFrame, out: filters.FilterOutput, P: np.ndarray, run: Run,
                  variant: _Variant, windows, runtime_s: float, notes: tuple[str, ...]) -> TrajectoryEstimate:
     p_n = frame.geodetic_to_enu(np.degrees(out.lat_rad), np.degrees(out.lon_rad), out.h_m)
     R_n_ned = frame.R_n_local_at(p_n) @ R_ENU_FROM_NED  # n <- local ENU <- local NED
     v_n = np.einsum("kij,kj->ki", R_n_ned, out.v_ned_m_per_s)
     R_nb = R_n_ned @ out.R_ned_b
-    P_pos = R_n_ned @ P_nav[:, model.POS, model.POS] @ np.swapaxes(R_n_ned, -1, -2)
+    P_pos = R_n_ned @ P[:, model.POS, model.POS] @ np.swapaxes(R_n_ned, -1, -2)
     sigma = np.sqrt(np.clip(np.diagonal(P_pos, axis1=-2, axis2=-1), 0.0, None))
     calibration = None
     if variant.n_states > model.N_NAV:

@@ -22,13 +22,14 @@ on reversed data (no per-step transition matrices and linearisation points to
 store and replay through the closed-loop resets), because each direction rejects
 the slip with its own IGG weights on independent predictions, and because it is
 what the thesis describes (Section 6.3, "forward and backward Kalman filter").
-Attitude and position are fused jointly, which keeps their correlation: a pass's
-heading error shows up in its position with a lever that grows with the distance
-from its starting fix, and the fusion solves for it. Velocity is fused on its
-own: on the simulated MEMS IMU (scale-factor and misalignment errors the 15/17
-states do not model) the passes' vertical velocities are 3x over-confident, and
-fused jointly their disagreement leaked into height (6-15 cm RMS instead of
-2-4 cm). Approximations: the two passes share the bias priors and the coarse
+Attitude, position and the mount angles are fused jointly, which keeps their
+correlations: a pass's heading and mount errors show up in its position with a
+lever that grows with the distance from its starting fix, and the fusion solves
+for them (fusing the mount took the simulated runs' height max from 0.08-0.15 m
+to 0.03-0.07 m). Velocity is fused on its own: on the simulated MEMS IMU
+(scale-factor and misalignment errors the 15/17 states do not model) the passes'
+vertical velocities are 3x over-confident, and fused jointly their disagreement
+leaked into height (6-15 cm RMS instead of 2-4 cm). Approximations: the two passes share the bias priors and the coarse
 heading seed (counted twice), and the fusion is linear about the forward pass.
 """
 
@@ -47,10 +48,10 @@ from graphmap.ekf.options import EkfOptions
 
 log = logging.getLogger(__name__)
 
-N_FUSED = 9  # attitude, velocity, position
-# Fused jointly: attitude with position (their correlation carries the heading);
-# velocity on its own (see ``combine``).
-_FUSION_GROUPS = (np.array([0, 1, 2, 6, 7, 8]), np.array([3, 4, 5]))
+# Fused jointly: attitude, position and the mount angles (their correlations carry the
+# heading and the mount errors); velocity on its own (see ``combine``).
+_JOINT = np.array([0, 1, 2, 6, 7, 8])
+_VELOCITY = np.array([3, 4, 5])
 
 
 @dataclass(frozen=True)
@@ -104,7 +105,8 @@ class FilterOutput:
     v_ned_m_per_s: np.ndarray  # (K, 3)
     R_ned_b: np.ndarray  # (K, 3, 3)
     cov_t_s: np.ndarray  # (C,)
-    P_nav: np.ndarray  # (C, 9, 9) covariance of [psi, dv, dp]
+    P: np.ndarray  # (C, n, n) error-state covariance at the covariance epochs
+    mount_hist_rad: np.ndarray  # (C, 2) mount estimate at the covariance epochs
     odo_t_s: np.ndarray  # (U,) centre of each odometer update interval
     odo_weight: np.ndarray  # (U,) IGG weight of the along-track component (1: not robust)
     odo_standardised_residual: np.ndarray  # (U, 3)
@@ -148,6 +150,7 @@ class _Recorder:
     R: list = field(default_factory=list)
     cov_t: list = field(default_factory=list)
     P: list = field(default_factory=list)
+    mount: list = field(default_factory=list)
     odo_t: list = field(default_factory=list)
     odo_w: list = field(default_factory=list)
     odo_z: list = field(default_factory=list)
@@ -169,9 +172,10 @@ class _Recorder:
         self.v.append(b.v_ned_m_per_s[:-1])
         self.R.append(b.R_ned_b[:-1])
 
-    def covariance(self, t_s: float, P: np.ndarray) -> None:
+    def covariance(self, t_s: float, st: _State) -> None:
         self.cov_t.append(t_s)
-        self.P.append(P[:N_FUSED, :N_FUSED].copy())
+        self.P.append(st.P.copy())
+        self.mount.append(st.mount.copy())
 
     def finish(self, st: _State) -> FilterOutput:
         n = len(st.P)
@@ -179,7 +183,8 @@ class _Recorder:
         return FilterOutput(
             np.concatenate(self.t), np.concatenate(self.lat), np.concatenate(self.lon),
             np.concatenate(self.h), np.concatenate(self.v), np.concatenate(self.R),
-            np.array(self.cov_t), np.array(self.P), np.array(self.odo_t), np.array(self.odo_w),
+            np.array(self.cov_t), np.array(self.P), np.array(self.mount), np.array(self.odo_t),
+            np.array(self.odo_w),
             np.array(self.odo_z).reshape(-1, 3), st.mount.copy(), mount_sigma, st.b_g.copy(), st.b_a.copy())
 
 
@@ -197,14 +202,14 @@ def run_filter(setup: FilterSetup) -> FilterOutput:
     pending = sorted(setup.gnss, key=lambda g: g.t_apply_s)
     pending = _apply_due_gnss(st, setup, pending, st.nav.t_s)
     rec.nav(st.nav)
-    rec.covariance(st.nav.t_s, st.P)
+    rec.covariance(st.nav.t_s, st)
     while i < len(t) - 1:
         j = min(i + n_update, len(t) - 1)
         block, F_interval = _predict(st, setup, i, j, n_cov, rec)
         _measure(st, setup, block, F_interval, rec)
         pending = _apply_due_gnss(st, setup, pending, st.nav.t_s)
         rec.nav(st.nav)
-        rec.covariance(st.nav.t_s, st.P)
+        rec.covariance(st.nav.t_s, st)
         i = j
     for g in pending:
         log.warning("GNSS fix %r at %.1f s was never reached by the filter", g.name, g.t_apply_s)
@@ -234,7 +239,7 @@ def _predict(st: _State, setup: FilterSetup, i: int, j: int, n_cov: int,
         F_sum += F * step
         t_prev = float(block.t_s[b - 1])
         if b < K:
-            rec.covariance(t_prev, st.P)
+            rec.covariance(t_prev, st)
     st.nav = block.state()
     rec.block(block)
     return block, F_sum / max(t_prev - float(setup.t_s[i]), 1e-12)
@@ -305,10 +310,15 @@ def _igg_weights(st: _State, o: EkfOptions, residual: np.ndarray, noise: np.ndar
     (``igg_normalise_by_innovation``, and to re-acquire: after
     ``igg_reacquire_after`` rejected updates in a row, once the wheel turns again,
     so that a filter whose free-inertial drift has outgrown k1 measurement sigmas
-    is not locked out for good)."""
+    is not locked out for good). With ``frozen_count_is_slip`` an interval without a
+    single pulse while the filter predicts more than k0 sigmas of speed is rejected
+    outright: a small IGG weight still passes much of a wrong zero speed once the
+    filter's own velocity sigma has grown past the odometer's during a slip."""
     reacquire = st.rejected_streak >= o.igg_reacquire_after and wheel_turning
     v = z_std[0] if (o.igg_normalise_by_innovation or reacquire) else residual[0] / np.sqrt(noise[0])
     w0 = float(kalman.igg_weight(v, o.igg_k0, o.igg_k1, o.igg_exponent))
+    if o.frozen_count_is_slip and not wheel_turning and abs(residual[0]) > o.igg_k0 * np.sqrt(noise[0]):
+        w0 = 0.0
     st.rejected_streak = st.rejected_streak + 1 if w0 == 0.0 else 0
     return np.array([w0, 1.0, 1.0])
 
@@ -354,41 +364,51 @@ def reverse_setup(setup: FilterSetup, start: NavState, gyro_bias_b_rad_per_s: np
 
 def unreverse_output(out: FilterOutput) -> FilterOutput:
     """A backward pass's output in forward time (velocity and its covariance terms negated)."""
-    T = np.diag([1.0] * 3 + [-1.0] * 3 + [1.0] * 3)
+    T = np.ones(out.P.shape[-1])
+    T[VEL] = -1.0
     return FilterOutput(
         -out.t_s[::-1], out.lat_rad[::-1], out.lon_rad[::-1], out.h_m[::-1], -out.v_ned_m_per_s[::-1],
-        out.R_ned_b[::-1], -out.cov_t_s[::-1], (T @ out.P_nav @ T)[::-1], -out.odo_t_s[::-1],
+        out.R_ned_b[::-1], -out.cov_t_s[::-1], (T[:, None] * out.P * T)[::-1], out.mount_hist_rad[::-1],
+        -out.odo_t_s[::-1],
         out.odo_weight[::-1], out.odo_standardised_residual[::-1], out.mount_rad, out.mount_sigma_rad,
         -out.gyro_bias_b_rad_per_s, out.accel_bias_b_m_per_s2)
 
 
 # --- combination -----------------------------------------------------------------------
 def covariance_at(out: FilterOutput, t_s: np.ndarray, backward: bool = False) -> np.ndarray:
-    """Navigation covariance held from the latest covariance epoch at or before each t
+    """Error-state covariance held from the latest covariance epoch at or before each t
     (the pass's own time order: for an unreversed backward pass, ``backward=True``, the
     earliest epoch at or after t, which is where that pass came from)."""
+    return out.P[_cov_index(out, t_s, backward)]
+
+
+def _cov_index(out: FilterOutput, t_s: np.ndarray, backward: bool = False) -> np.ndarray:
     if backward:
         k = np.searchsorted(out.cov_t_s, t_s - 1e-9, side="left")
     else:
         k = np.searchsorted(out.cov_t_s, t_s + 1e-9, side="right") - 1
-    return out.P_nav[np.clip(k, 0, len(out.cov_t_s) - 1)]
+    return np.clip(k, 0, len(out.cov_t_s) - 1)
 
 
 def combine(forward: FilterOutput, backward: FilterOutput) -> tuple[FilterOutput, np.ndarray]:
     """Two-filter (Fraser-Potter) fusion of a forward pass and an unreversed backward
     pass at the forward pass's epochs. Where the backward pass has no estimate the
-    forward one is kept. Returns the fused output and its navigation covariances
-    at the forward epochs (K, 9, 9)."""
-    P_f = covariance_at(forward, forward.t_s)
+    forward one is kept. Returns the fused output (its final mount: the fused value
+    with the smallest variance) and the fused error-state covariances at the forward
+    epochs (K, n, n; only the fused blocks are updated)."""
+    n = forward.P.shape[-1]
+    joint = np.concatenate([_JOINT, np.arange(model.N_NAV, n)])  # + mount pitch, heading
+    i_f = _cov_index(forward, forward.t_s)
     t_b = backward.t_s
-    idx = np.searchsorted(t_b, forward.t_s)
-    idx_c = np.clip(idx, 0, len(t_b) - 1)
+    idx_c = np.clip(np.searchsorted(t_b, forward.t_s), 0, len(t_b) - 1)
     both = np.abs(t_b[idx_c] - forward.t_s) < 1e-6
-    k_f = np.flatnonzero(both)
-    k_b = idx_c[both]
-    P_b = covariance_at(backward, t_b[k_b], backward=True)
+    k_f, k_b = np.flatnonzero(both), idx_c[both]
+    i_b = _cov_index(backward, t_b[k_b], backward=True)
+    P_f, P_b = forward.P[i_f], backward.P[i_b]
 
-    d = np.zeros((len(k_f), N_FUSED))
+    # d = x_f - x_b, the difference of the two passes' error states (model.py signs:
+    # estimate - truth for attitude, velocity, position; truth - estimate for the mount)
+    d = np.zeros((len(k_f), n))
     d[:, ATT] = matrix_to_rotvec(forward.R_ned_b[k_f] @ np.swapaxes(backward.R_ned_b[k_b], -1, -2))
     d[:, VEL] = forward.v_ned_m_per_s[k_f] - backward.v_ned_m_per_s[k_b]
     lat_f, h_f = forward.lat_rad[k_f], forward.h_m[k_f]
@@ -396,10 +416,12 @@ def combine(forward: FilterOutput, backward: FilterOutput) -> tuple[FilterOutput
     d[:, 6] = (lat_f - backward.lat_rad[k_b]) * (r_n + h_f)
     d[:, 7] = (forward.lon_rad[k_f] - backward.lon_rad[k_b]) * (r_e + h_f) * np.cos(lat_f)
     d[:, 8] = -(h_f - backward.h_m[k_b])
+    if n > model.N_NAV:
+        d[:, MOUNT] = backward.mount_hist_rad[i_b] - forward.mount_hist_rad[i_f[k_f]]
 
     x = np.zeros_like(d)
     P_s = P_f.copy()
-    for group in _FUSION_GROUPS:
+    for group in (joint, _VELOCITY):
         ix = np.ix_(group, group)
         Pf_g, Pb_g = P_f[k_f][(slice(None),) + ix], P_b[(slice(None),) + ix]
         gain = np.linalg.solve(Pf_g + Pb_g, Pf_g).transpose(0, 2, 1)  # P_f S^-1 (S, P_f symmetric)
@@ -413,7 +435,13 @@ def combine(forward: FilterOutput, backward: FilterOutput) -> tuple[FilterOutput
     lat[k_f] -= x[:, 6] / (r_n + h_f)
     lon[k_f] -= x[:, 7] / ((r_e + h_f) * np.cos(lat_f))
     h[k_f] += x[:, 8]
-    fused = FilterOutput(forward.t_s, lat, lon, h, v, R, forward.t_s, P_s, forward.odo_t_s,
-                         forward.odo_weight, forward.odo_standardised_residual, forward.mount_rad,
-                         forward.mount_sigma_rad, forward.gyro_bias_b_rad_per_s, forward.accel_bias_b_m_per_s2)
+    mount, mount_sigma = forward.mount_rad, forward.mount_sigma_rad
+    if n > model.N_NAV and len(k_f):
+        var = np.diagonal(P_s[k_f][:, MOUNT, MOUNT], axis1=-2, axis2=-1)
+        best = int(np.argmin(var.sum(axis=1)))
+        mount = forward.mount_hist_rad[i_f[k_f[best]]] + x[best, MOUNT]
+        mount_sigma = np.sqrt(var[best])
+    fused = FilterOutput(forward.t_s, lat, lon, h, v, R, forward.t_s, P_s, forward.mount_hist_rad[i_f],
+                         forward.odo_t_s, forward.odo_weight, forward.odo_standardised_residual, mount,
+                         mount_sigma, forward.gyro_bias_b_rad_per_s, forward.accel_bias_b_m_per_s2)
     return fused, P_s

@@ -145,10 +145,13 @@ def odometer_model(R_ned_b: np.ndarray, v_ned: np.ndarray, omega_ib_b: np.ndarra
     ``R_bo = Rz(mount_heading) Ry(mount_pitch)``; thesis Eq. 5.49-5.54). Rows 1-2,
     the non-holonomic constraints (zero sideways and vertical velocity):
 
-    * ``nhc_at_wheel=False`` (default): of the IMU point, in the body frame. The
-      probe is centred in the pipe by its wheel sets and its body x axis follows
-      the pipe, so the IMU track is the centreline (``graphmap.results``); in a
-      bend the wheel contact then has the sideways velocity omega x lever.
+    * ``nhc_at_wheel=False`` (default): of the IMU point, across the odometer
+      frame's x axis: ``y_o . v_b = z_o . v_b = 0``. The probe (whose axes the
+      odometer frame is) moves along the pipe and the IMU point is on its axis, so
+      the IMU track is the centreline (``graphmap.results``); the IMU's own x axis
+      is tilted from the direction of travel by the mount angles (thesis Eq. 5.49-5.53,
+      graphmap.sim). In a bend the wheel contact then has the sideways velocity
+      omega x lever, which this form allows.
     * ``nhc_at_wheel=True``: of the wheel contact, in the odometer frame, i.e. the
       whole wheel velocity is ``R_bo [v_odo, 0, 0]`` as in thesis Eq. 5.41-5.53.
 
@@ -171,13 +174,13 @@ def odometer_model(R_ned_b: np.ndarray, v_ned: np.ndarray, omega_ib_b: np.ndarra
         return h, H
     x_o = R_bo[:, 0]
     v_b = Ct @ v_ned
-    h = np.array([x_o @ u_b, v_b[1], v_b[2]])
+    h = np.concatenate([[x_o @ u_b], R_bo[:, 1:].T @ v_b])
     H[0, ATT], H[0, VEL], H[0, BG] = x_o @ u_H_psi, x_o @ u_H_v, x_o @ u_H_bg
-    H[1:, ATT] = (-Ct @ skew(v_ned))[1:]
-    H[1:, VEL] = -Ct[1:]
+    H[1:, ATT] = R_bo[:, 1:].T @ (-Ct @ skew(v_ned))
+    H[1:, VEL] = -R_bo[:, 1:].T @ Ct
     if n_states > N_NAV:
-        H[0, 15] = dR_dpitch[:, 0] @ u_b
-        H[0, 16] = dR_dheading[:, 0] @ u_b
+        H[:, 15] = np.concatenate([[dR_dpitch[:, 0] @ u_b], dR_dpitch[:, 1:].T @ v_b])
+        H[:, 16] = np.concatenate([[dR_dheading[:, 0] @ u_b], dR_dheading[:, 1:].T @ v_b])
     return h, H
 
 
@@ -192,7 +195,7 @@ def odometer_prediction(R_ned_b: np.ndarray, v_ned: np.ndarray, omega_ib_b: np.n
     u_b = v_b + np.cross(omega_ib_b - R_T @ omega_in_ned, lever_b)
     if nhc_at_wheel:
         return u_b @ R_bo
-    return np.column_stack([u_b @ R_bo[:, 0], v_b[:, 1], v_b[:, 2]])
+    return np.column_stack([u_b @ R_bo[:, 0], v_b @ R_bo[:, 1:]])
 
 
 def zupt_model(v_ned: np.ndarray, n_states: int) -> tuple[np.ndarray, np.ndarray]:

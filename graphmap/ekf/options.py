@@ -81,12 +81,13 @@ class EkfOptions:
     (about the odometer noise) also absorbs the pipe joints' steps."""
 
     nhc_at_wheel: bool = False
-    """Where the non-holonomic constraints act. False: zero sideways and vertical
-    velocity of the IMU point in the body frame (the probe's body follows the pipe
-    axis; graphmap's simulator and ``graphmap.results`` take the IMU track as the
-    centreline). True: of the wheel contact in the odometer frame, the thesis'
+    """Where the non-holonomic constraints act. False: zero velocity of the IMU point
+    across the odometer (probe) frame's x axis; the probe moves along the pipe with
+    the IMU on its axis, so the IMU track is the centreline (``graphmap.results``,
+    graphmap.sim). True: of the wheel contact in the odometer frame, the thesis'
     Eq. 5.41-5.53 (the wheel velocity is R_bo [v, 0, 0]); in a bend that model
-    forbids the omega x lever sideways velocity the wheel then has."""
+    forbids the omega x lever sideways velocity the wheel then has (0.07 m/s at a
+    30 deg joint, a 2 deg heading error on the ideal simulated run)."""
 
     zupt_noise_m_per_s: float = 0.005
     """Sigma of a zero-velocity update (each axis) in the still windows."""
@@ -123,6 +124,16 @@ class EkfOptions:
     drifted for the length of the slip (tilt errors of ~0.1 deg give 0.03 m/s per
     second) and a fixed threshold of k1 x 0.021 m/s would reject it for good. Not in
     the thesis, whose single 6 s slip the filter survived."""
+
+    frozen_count_is_slip: bool = True
+    """Robust variants: an update interval without a single pulse while the predicted
+    wheel speed exceeds k0 odometer sigmas is rejected (weight 0) whatever its IGG
+    weight. The IGG weight inflates R by 1/w; during a slip the filter's velocity
+    sigma grows past the odometer's (0.06 m/s after 4 s here), so even w = 0.05
+    keeps a gain of ~0.3 on the frozen count's zero speed, which drags the velocity
+    down and makes the next slipped intervals look less outlying. Not in the thesis.
+    A probe that really stops between the still windows reads no pulses and a
+    predicted speed below that threshold, and is still updated."""
 
     def __post_init__(self) -> None:
         positive = ("update_interval_s", "covariance_interval_s", "initial_level_sigma_rad",
@@ -183,7 +194,7 @@ class EkfOptions:
 
 
 _INTEGER = {"igg_reacquire_after"}
-_BOOLEAN = {"nhc_at_wheel", "igg_normalise_by_innovation"}
+_BOOLEAN = {"nhc_at_wheel", "igg_normalise_by_innovation", "frozen_count_is_slip"}
 _OPTIONAL = {"initial_heading_sigma_rad", "bias_correlation_time_s"}
 
 KEYS: dict[str, tuple[str, float]] = {
@@ -206,6 +217,7 @@ KEYS: dict[str, tuple[str, float]] = {
     "igg_exponent": ("igg_exponent", 1.0),
     "igg_normalise_by_innovation": ("igg_normalise_by_innovation", 1.0),
     "igg_reacquire_after": ("igg_reacquire_after", 1),
+    "frozen_count_is_slip": ("frozen_count_is_slip", 1.0),
 }
 """User key (units in the name) -> (EkfOptions field, factor to SI)."""
 

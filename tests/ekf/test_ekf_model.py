@@ -61,19 +61,20 @@ def test_odometer_jacobian_with_mount_states():
         h, H = model.odometer_model(R_NB, V_NED, OMEGA_B, OMEGA_IN, LEVER_B, 17, MOUNT_RAD, at_wheel)
         H_num = _numerical_jacobian(lambda dx: _odometer_at_truth(dx, 17, at_wheel), 17)
         np.testing.assert_allclose(H, H_num, atol=1e-8)
-    # thesis model: a mount heading error shows up as a sideways velocity of about v * angle
-    _, H = model.odometer_model(R_NB, V_NED, OMEGA_B, OMEGA_IN, LEVER_B, 17, MOUNT_RAD, True)
-    assert abs(H[1, 16]) > 0.25
+    # either model: a mount heading error shows up as a sideways velocity of about v * angle
+    for at_wheel in (False, True):
+        _, H = model.odometer_model(R_NB, V_NED, OMEGA_B, OMEGA_IN, LEVER_B, 17, MOUNT_RAD, at_wheel)
+        assert abs(H[1, 16]) > 0.25
 
 
 def test_odometer_prediction_conventions():
     """Speed: wheel-contact velocity along x_o (as graphmap.sim generates it); NHC of the
-    IMU point in the body frame, or (thesis) the whole wheel velocity in the o frame."""
+    IMU point across x_o, or (thesis) the whole wheel velocity in the o frame."""
     R_bo = R_bo_from_mount(*MOUNT_RAD)
     v_b = R_NB.T @ V_NED
     u_b = v_b + np.cross(OMEGA_B - R_NB.T @ OMEGA_IN, LEVER_B)
     h, _ = model.odometer_model(R_NB, V_NED, OMEGA_B, OMEGA_IN, LEVER_B, 17, MOUNT_RAD)
-    np.testing.assert_allclose(h, [u_b @ R_bo[:, 0], v_b[1], v_b[2]], atol=1e-15)
+    np.testing.assert_allclose(h, [u_b @ R_bo[:, 0], v_b @ R_bo[:, 1], v_b @ R_bo[:, 2]], atol=1e-15)
     h_wheel, _ = model.odometer_model(R_NB, V_NED, OMEGA_B, OMEGA_IN, LEVER_B, 17, MOUNT_RAD, True)
     np.testing.assert_allclose(h_wheel, R_bo.T @ u_b, atol=1e-15)
     for at_wheel, expected in ((False, h), (True, h_wheel)):
