@@ -5,29 +5,37 @@ graph is compared against.
 for ``method`` in ``METHODS``:
 
 ``ekf-lc``            15 states (attitude, velocity, position errors; accelerometer and
-                      gyro biases, first-order Gauss-Markov); odometer speed as the body
-                      velocity [v, 0, 0] with the two non-holonomic constraints,
-                      lever-arm compensated; the odometer calibration is NOT applied.
+                      gyro biases, first-order Gauss-Markov); the odometer speed over each
+                      update interval as the body velocity [v, 0, 0]: the speed of the
+                      wheel contact (lever-arm compensated) plus the two non-holonomic
+                      constraints; the odometer calibration is NOT applied.
 ``ekf-lc-scale``      the same with the odometer scale corrected by run.yaml's
                       ``odometer.scale_error`` (measured = (1 + k) true).
 ``ekf-tc``            17 states: adds the odometer mount pitch and heading (random
-                      constants, 1 deg prior); the velocity is along the odometer
-                      frame's x axis (thesis Eq. 5.53/5.54, ``R_bo = Rz(h) Ry(p)``);
-                      calibrated scale.
-``ekf-tc-robust``     ``ekf-tc`` with IGG weights on the odometer update (Eq. 5.21).
+                      constants, 1 deg prior); the speed is along the odometer axis
+                      ``x_o = R_bo e_x`` and the constraints are across it (thesis
+                      Eq. 5.53/5.54 with ``R_bo = Rz(heading) Ry(pitch)``); calibrated scale.
+``ekf-tc-robust``     ``ekf-tc`` with IGG weights on the odometer speed (Eq. 5.21,
+                      k0 = 3.5, k1 = 8); ``RobustWeights`` holds the weight of each update.
 ``ekf-tc-robust-fb``  forward and backward ``ekf-tc-robust`` passes, each using both
                       pipe-end fixes, fused by a two-filter smoother (``filters.combine``).
 
 Every variant: coarse alignment from ``graphmap.alignment`` (levelling of the first
-still period, gyro bias from its mean, heading from the entry->exit geometry, wide
-prior), ZUPTs in the still windows, GNSS position updates of the pipe-end point
-(lever arm ``gnss.lever_arm_b_m``) at the entry when the filter starts and at the exit
-once the probe has arrived in the last still window.
+still period, gyro bias from its mean less the Earth rate, heading from the
+entry->exit geometry with its wide 5 deg prior: no magnetometer in a pipe); the
+vertical accelerometer bias from the same still mean; ZUPTs in the still windows;
+GNSS position updates of the pipe-end point (lever arm ``gnss.lever_arm_b_m``) at
+the entry when the filter starts and at the exit once the probe is in the last
+still window (the forward pass), or the other way round (the backward pass).
 
-Internally the mechanisation is local-level NED (``mechanisation``); the result is
-converted to the run's Earth-fixed ENU frame at output: positions of the IMU at every
-IMU epoch from the end of the first still window, ``sigma_p_n_m`` from the
-covariance (held from the latest 0.1 s covariance epoch).
+Design (see the modules): local-level NED mechanisation with Earth rate, transport
+rate and WGS84 normal gravity (``mechanisation``), converted to the run's
+Earth-fixed ENU frame only at output; closed-loop error-state EKF
+(``model``, ``kalman``), nominal state at the IMU rate, covariance propagated at
+10 Hz, updates at 1 s. Output: the IMU position at every IMU epoch from the end of
+the first still window, ``sigma_p_n_m`` from the covariance (held from the latest
+0.1 s covariance epoch), calibration (tc variants: run.yaml's k, estimated mount
+angles), robust weights (robust variants), the still windows, the runtime.
 """
 
 from __future__ import annotations
