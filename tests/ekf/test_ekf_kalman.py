@@ -72,3 +72,16 @@ def test_options_defaults_are_the_thesis_tuning_and_keys_carry_units():
         EkfOptions.from_dict({"igg_k1": 2.0}, "x.yaml")
     with pytest.raises(InputError, match="must be a number"):
         EkfOptions.from_dict({"igg_k0": "3"}, "x.yaml")
+
+
+def test_options_boolean_and_integer_keys():
+    o = EkfOptions.from_dict({"nhc_at_wheel": True, "igg_reacquire_after": 5, "frozen_count_is_slip": False,
+                              "initial_heading_sigma_deg": None}, "x.yaml")
+    assert o.nhc_at_wheel and o.igg_reacquire_after == 5 and not o.frozen_count_is_slip
+    assert o.initial_heading_sigma_rad is None
+    with pytest.raises(InputError, match="true or false"):
+        EkfOptions.from_dict({"nhc_at_wheel": 1}, "x.yaml")
+    with pytest.raises(InputError, match="integer"):
+        EkfOptions.from_dict({"igg_reacquire_after": 2.5}, "x.yaml")
+    with pytest.raises(InputError, match="igg_reacquire_after"):
+        EkfOptions.from_dict({"igg_reacquire_after": 0}, "x.yaml")
