@@ -34,12 +34,12 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import B, Q, V, X
 
-from graphmap.alignment import LEVEL_SIGMA_FLOOR_RAD, Alignment, level
+from graphmap.alignment import HEADING_SIGMA_RAD, LEVEL_SIGMA_FLOOR_RAD, Alignment, level
 from graphmap.config import RunConfig
 from graphmap.factors import gnss as gnss_factors
 from graphmap.factors import odometer as odo
 from graphmap.geodesy import LocalFrame, R_nb_from_euler
-from graphmap.graph.builder import CAL_KEY, GnssPrior, kernel_weight
+from graphmap.graph.builder import CAL_KEY, GnssPrior, OdometerStage, kernel_weight
 from graphmap.graph.densify import densify
 from graphmap.graph.options import GraphOptions
 from graphmap.online.builder import StreamingBuilder
@@ -53,6 +53,24 @@ log = logging.getLogger(__name__)
 
 METHOD = "fg-isam2"
 _EPS_T = 1e-9
+MIN_CHORD_M = 2.0  # GNSS points closer than this (horizontally) do not fix the heading
+
+
+def _merge(base: gtsam.Values, extra: gtsam.Values) -> gtsam.Values:
+    """``base`` with the keys of ``extra`` it lacks."""
+    out = gtsam.Values(base)
+    missing = gtsam.Values()
+    for key in extra.keys():
+        if not out.exists(key):
+            missing.insert(key, extra.atPose3(key) if gtsam.Symbol(key).chr() == ord("x") else
+                           extra.atConstantBias(key) if gtsam.Symbol(key).chr() == ord("b") else extra.atVector(key))
+    out.insert(missing)
+    return out
+
+
+def _rot_z(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 @dataclass(frozen=True)
@@ -108,7 +126,8 @@ class OnlineSmoother:
         self.frame = frame
         self.stationary_s = tuple((float(a), float(b)) for a, b in stationary_s)
         self.options = options or OnlineOptions()
-        self.graph_options = (graph_options or GraphOptions()).with_(
+        self._batch_graph_options = graph_options or GraphOptions()
+        self.graph_options = self._batch_graph_options.with_(
             attitude_prior_sigma_scale=self.options.attitude_prior_sigma_scale)
         self._given_alignment = alignment
         # measurement buffers
@@ -125,9 +144,16 @@ class OnlineSmoother:
         self.builder: StreamingBuilder | None = None
         self._isam: gtsam.ISAM2 | None = None
         self._theta = None
-        self._graph = gtsam.NonlinearFactorGraph()  # every factor added (final marginals)
+        self._factors: list = []  # the factors in iSAM2, at their iSAM2 index (None: removed)
+        self._index: dict[int, int] = {}  # id(factor) -> iSAM2 index
+        self._factorization = self.options.factorization
+        self._prior = None  # the attitude prior factor in the graph
+        self._snapped = False
+        self._reanchored: float | None = None
+        self._records: list[tuple[int, float, int]] = []  # (IMU index, time, count) per keyframe
+        self._p_start = np.zeros(3)
+        self._w_still = np.zeros(3)
         self._next_index = 0  # IMU sample index of the next keyframe
-        self._prelude: list[tuple[int, float, int]] = []
         self._live: list[LiveEstimate] = []
         self._chainage = 0.0
         self._finished = False
@@ -172,8 +198,8 @@ class OnlineSmoother:
             t_target = 0.5 * sum(self.stationary_s[-1]) if len(self.stationary_s) > 1 else float("inf")
         self._fixes[fix.name] = (t_target, np.asarray(p, float), np.asarray(fix.sigma_enu_m, float))
         self._pending.append(fix.name)
-        if self._isam is not None and self._attach_due_fixes():
-            return self._relinearise_after_fix() or out
+        if self._isam is not None:
+            return self._late_fix() or out
         return out
 
     # --- results ---------------------------------------------------------------------------
@@ -235,7 +261,10 @@ class OnlineSmoother:
         cal = sol.atVector(CAL_KEY)
         sigma_kf, cal_sigma = None, (None, None, None)
         if o.final_marginals:
-            m = position_marginals(self._graph, sol, [X(k) for k in range(K)], [CAL_KEY])
+            graph = gtsam.NonlinearFactorGraph()
+            for f in self._live_factors():
+                graph.add(f)
+            m = position_marginals(graph, sol, [X(k) for k in range(K)], [CAL_KEY])
             sigma_kf = np.sqrt(np.maximum(np.diagonal(m.cov_p_n_m2, axis1=1, axis2=2), 0.0))
             cal_sigma = tuple(float(s) for s in np.sqrt(np.diag(m.cov_other[CAL_KEY])))
         b.materialise(ImuData(np.asarray(self._t), np.asarray(self._omega), np.asarray(self._f)),
@@ -298,24 +327,24 @@ class OnlineSmoother:
         t0 = time.perf_counter()
         t_kf = self._t[idx]
         count = self._count_at(t_kf)
-        step = self._step
-        self._next_index = idx + step
+        self._next_index = idx + self._step
+        self._records.append((idx, t_kf, count))
         if self.builder is None:
-            self._prelude.append((idx, t_kf, count))
-            t_al = self._alignment_time()
-            if t_kf < t_al - 0.5 * step * self._imu_dt() + _EPS_T:
+            if t_kf < self._alignment_time() - 0.5 * self._step * self._imu_dt() + _EPS_T:
                 return None
             return self._start(t0)
         b = self.builder
-        i0 = b.kf_index[-1]
         prev = self._estimate_at(b.n_keyframes - 1)
+        i0 = b.kf_index[-1]
         k = b.extend(idx, t_kf, self._block(i0, idx), count, prev.atPose3(X(b.n_keyframes - 1)).translation())
         graph = b.keyframe_factors(k)
-        cov_v = self._isam.marginalCovariance(V(k - 1))
+        cov_v = self._marginal(V(k - 1))
         values, misfit = b.predicted_values(k, prev, cov_v, self.options.slip_gate_sigma,
                                             self.options.slip_gate_speed_sigma_m_per_s)
         self._misfit.append(misfit)
-        fixed = self._attach_due_fixes(graph=graph)
+        fixed = self._attach_due_fixes(graph)
+        if fixed and self._heading_fixed():
+            return self._snap(graph, values, k, t0)
         return self._update(graph, values, k, t0, fixed)
 
     def _alignment_time(self) -> float:
@@ -323,32 +352,66 @@ class OnlineSmoother:
             return self._given_alignment.t_s
         return self.stationary_s[0][1]
 
+    # --- the builder, from the stored samples ----------------------------------------------
+    def _make_builder(self, al: Alignment, graph_options: GraphOptions, p_n_m=None) -> StreamingBuilder:
+        """A StreamingBuilder over every keyframe so far (``_records``), from the raw samples.
+        ``p_n_m``: per keyframe, the position the gravity correction uses (default: the
+        entry for the prelude, and the keyframe before's for later ones is then needed)."""
+        b = StreamingBuilder(self.config, graph_options, self.frame, al, self.stationary_s, self._imu_dt(),
+                             self._t[0])
+        t_kf = np.array([r[1] for r in self._records])
+        n_pre = int(np.argmin(np.abs(t_kf - al.t_s))) + 1
+        prelude = self._records[:n_pre]
+        blocks = [b.hold(*self._raw(a[0], c[0])) for a, c in zip(prelude[:-1], prelude[1:])]
+        lever = np.asarray(self.config.gnss.lever_arm_b_m, float)
+        entry = self._fixes.get("entry")
+        p_start = entry[1] - np.asarray(al.R_nb, float) @ lever if entry else np.zeros(3)
+        b.start(prelude, blocks, p_start if p_n_m is None else p_n_m[0])
+        p0 = entry[1] - b.initial.R_nb[0] @ lever if entry else np.zeros(3)
+        b.set_anchor_position(p0)
+        self._p_start = p0
+        for j in range(n_pre, len(self._records)):
+            idx, t, count = self._records[j]
+            b.extend(idx, t, b.hold(*self._raw(self._records[j - 1][0], idx)), count, p_n_m[j - 1])
+        return b
+
+    def _raw(self, i0: int, i1: int):
+        return np.asarray(self._t[i0:i1 + 1]), np.asarray(self._omega[i0:i1 + 1]), np.asarray(self._f[i0:i1 + 1])
+
+    def _block(self, i0: int, i1: int):
+        return self.builder.hold(*self._raw(i0, i1))
+
     def _start(self, t0: float) -> LiveEstimate:
         """Keyframes 0..anchor: alignment, preprocessing, first iSAM2 update."""
         o = self.options
-        dt = self._imu_dt()
+        imu = ImuData(np.asarray(self._t), np.asarray(self._omega), np.asarray(self._f))
+        _, _, self._w_still, _ = level(imu, self.stationary_s[0])
         al = self._given_alignment
         if al is None:
-            imu = ImuData(np.asarray(self._t), np.asarray(self._omega), np.asarray(self._f))
             s = self.graph_options.attitude_prior_sigma_scale
             al = align_from_still(imu, self.stationary_s[0], self.config, self.frame,
                                   o.initial_heading_deg * DEG_TO_RAD,
                                   o.heading_sigma_deg * DEG_TO_RAD / (s if s > 0 else 1.0))
         self.alignment = al
-        b = self.builder = StreamingBuilder(self.config, self.graph_options, self.frame, al, self.stationary_s,
-                                            dt, self._t[0])
-        blocks = [self._block(a[0], c[0]) for a, c in zip(self._prelude[:-1], self._prelude[1:])]
-        lever = np.asarray(self.config.gnss.lever_arm_b_m, float)
-        entry = self._fixes.get("entry")
-        p_start = entry[1] - np.asarray(al.R_nb, float) @ lever if entry else np.zeros(3)
-        b.start(self._prelude, blocks, p_start)
-        p_start = entry[1] - b.initial.R_nb[0] @ lever if entry else np.zeros(3)
-        b.set_anchor_position(p_start)
+        b = self.builder = self._make_builder(al, self.graph_options)
         graph = gtsam.NonlinearFactorGraph()
         for k in range(b.n_keyframes):
             graph.push_back(b.keyframe_factors(k))
-        values = b.start_values(p_start)
-        fixed = self._attach_due_fixes(graph=graph)
+        self._prior = self._find_attitude_prior(graph)
+        values = b.start_values(self._p_start)
+        fixed = self._attach_due_fixes(graph)
+        self._isam = self._new_isam(o.factorization)
+        return self._update(graph, values, b.n_keyframes - 1, t0, fixed)
+
+    def _find_attitude_prior(self, graph):
+        for i in range(graph.size()):
+            f = graph.at(i)
+            if isinstance(f, gtsam.PriorFactorPose3):
+                return f
+        return None
+
+    def _new_isam(self, factorization: str) -> gtsam.ISAM2:
+        o = self.options
         p = gtsam.ISAM2Params()
         th = gtsam.ISAM2ThresholdMap()
         th.insert(("x", np.array([o.relinearize_rot_rad] * 3 + [o.relinearize_pos_m] * 3)))
@@ -358,21 +421,94 @@ class OnlineSmoother:
         th.insert(("q", np.full(1, o.relinearize_other)))
         p.setRelinearizeThreshold(th)
         p.relinearizeSkip = o.relinearize_skip
-        p.setFactorization(o.factorization)
+        p.setFactorization(factorization)
         p.setOptimizationParams(gtsam.ISAM2GaussNewtonParams(o.wildfire_threshold))
-        self._isam = gtsam.ISAM2(p)
-        return self._update(graph, values, b.n_keyframes - 1, t0, fixed, first=True)
+        self._factorization = factorization
+        self._theta = None
+        return gtsam.ISAM2(p)
 
-    def _attach_due_fixes(self, graph: gtsam.NonlinearFactorGraph | None = None) -> bool:
-        """Add the GNSS priors whose keyframe has arrived (the newest one, or one already
-        passed for a late fix) to ``graph`` (None: straight to iSAM2). True if any was added."""
+    # --- iSAM2 updates ------------------------------------------------------------------------
+    def _isam_update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+                     remove: list[gtsam.NonlinearFactor] = ()) -> int:
+        """One iSAM2 update (new factors, new values, factors to remove); returns the number
+        of variables relinearised. If iSAM2 finds the system indeterminate (Cholesky on a
+        nearly unobservable heading), it is rebuilt from its linearisation point with QR
+        factorisation and the update repeated - once; a second failure is raised."""
+        new = [graph.at(i) for i in range(graph.size())]
+        idx = [self._index[id(f)] for f in remove]
+        try:
+            if idx:
+                up = gtsam.ISAM2UpdateParams()
+                up.removeFactorIndices = idx
+                res = self._isam.update(graph, values, up)
+            else:
+                res = self._isam.update(graph, values)
+        except RuntimeError as exc:
+            if self._factorization == "QR":
+                raise
+            log.warning("iSAM2 update failed (%s); rebuilding it with QR factorisation",
+                        str(exc).strip().splitlines()[0])
+            theta = gtsam.Values(self._theta) if self._theta is not None else gtsam.Values()
+            theta = _merge(theta, values)  # a failed update may have inserted some of them
+            self._rebuild([f for f in self._live_factors() if id(f) not in {id(r) for r in remove}] + new, theta,
+                          "QR")
+            self._after_update()
+            return -1
+        self._update_count += 1
+        for f in remove:
+            self._factors[self._index.pop(id(f))] = None
+        for i, j in zip(range(len(new)), res.getNewFactorsIndices()):
+            self._store(new[i], int(j))
+        self._after_update()
+        return res.getVariablesRelinearized()
+
+    def _store(self, f, j: int) -> None:
+        while len(self._factors) <= j:
+            self._factors.append(None)
+        self._factors[j] = f
+        self._index[id(f)] = j
+
+    def _live_factors(self) -> list:
+        return [f for f in self._factors if f is not None]
+
+    def _rebuild(self, factors: list, values: gtsam.Values, factorization: str) -> None:
+        """A new iSAM2 over ``factors`` from ``values`` (one batch update)."""
+        self._isam = self._new_isam(factorization)
+        self._factors, self._index = [], {}
+        g = gtsam.NonlinearFactorGraph()
+        for f in factors:
+            g.add(f)
+        res = self._isam.update(g, values)
+        self._update_count += 1
+        for i, j in enumerate(res.getNewFactorsIndices()):
+            self._store(factors[i], int(j))
+
+    def _after_update(self) -> None:
+        if self._theta is None:
+            self._theta = self._isam.getLinearizationPoint()  # keep alive: callbacks see it by reference
+
+    def _iterate(self, n: int) -> int:
+        relin = 0
+        for _ in range(n):
+            relin += self._isam.update().getVariablesRelinearized()
+            self._update_count += 1
+        return relin
+
+    def _update(self, graph, values, k: int, t0: float, fixed: bool) -> LiveEstimate:
+        relin = self._isam_update(graph, values)
+        if fixed:
+            relin += self._iterate(self.options.fix_iterations)
+        return self._record(k, t0, relin)
+
+    # --- GNSS ----------------------------------------------------------------------------------
+    def _attach_due_fixes(self, graph: gtsam.NonlinearFactorGraph) -> bool:
+        """Add to ``graph`` the GNSS priors whose keyframe has arrived (the newest one, or
+        one already passed for a late fix). True if any was added."""
         b = self.builder
         if b is None or not self._pending:
             return False
         t_kf = b.t_kf_s
         half = 0.5 * b.step * b.imu_dt_s
-        own = graph is None
-        g = gtsam.NonlinearFactorGraph() if own else graph
         lever = self.config.gnss.lever_arm_b_m
         added = False
         for name in list(self._pending):
@@ -380,38 +516,124 @@ class OnlineSmoother:
             if t_kf[-1] + half < t_target - _EPS_T:
                 continue  # its keyframe is still to come
             k = int(np.argmin(np.abs(t_kf - t_target)))
-            g.add(gnss_factors.gnss_factor(X(k), p, lever, sigma))
+            graph.add(gnss_factors.gnss_factor(X(k), p, lever, sigma))
             self._gnss_priors.append(GnssPrior(name, k, p, sigma))
             self._pending.remove(name)
             self._in_graph.append(name)
             log.info("GNSS fix %r enters at keyframe %d (t = %.1f s)", name, k, t_kf[k])
             added = True
-        if added and own:
-            self._graph.push_back(g)
-            self._isam.update(g, gtsam.Values())
-            self._update_count += 1
         return added
 
-    def _relinearise_after_fix(self) -> LiveEstimate | None:
+    def _late_fix(self) -> LiveEstimate | None:
+        """A fix whose keyframe has passed: its own update."""
         t0 = time.perf_counter()
-        for _ in range(self.options.fix_iterations):
-            self._isam.update()
-            self._update_count += 1
+        graph = gtsam.NonlinearFactorGraph()
+        if not self._attach_due_fixes(graph):
+            return None
         k = self.builder.n_keyframes - 1
-        return self._record(k, t0, 0)
+        if self._heading_fixed():
+            return self._snap(graph, gtsam.Values(), k, t0)
+        return self._update(graph, gtsam.Values(), k, t0, True)
 
-    def _update(self, graph, values, k: int, t0: float, fixed: bool, first: bool = False) -> LiveEstimate:
-        self._graph.push_back(graph)
-        res = self._isam.update(graph, values)
-        self._update_count += 1
-        if first:
-            self._theta = self._isam.getLinearizationPoint()  # keep alive: callbacks see it by reference
-        relin = res.getVariablesRelinearized()
-        if fixed:
-            for _ in range(self.options.fix_iterations):
-                relin += self._isam.update().getVariablesRelinearized()
-                self._update_count += 1
+    def _heading_fixed(self) -> bool:
+        """True once two GNSS points a few metres apart are in the graph and the live
+        heading prior has not been swapped for fg-batch's yet."""
+        if self._snapped or len(self._gnss_priors) < 2:
+            return False
+        ps = np.array([g.p_n_m for g in self._gnss_priors])
+        return float(np.max(np.linalg.norm(ps[:, :2] - ps[0, :2], axis=1))) > MIN_CHORD_M
+
+    def _snap(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, k: int, t0: float) -> LiveEstimate:
+        """The heading becomes observable (entry and exit fixes): swap the live attitude prior
+        for fg-batch's (GraphOptions.attitude_prior_sigma_scale), and - if the chord of the
+        live estimate misses the fixes' bearing by more than reanchor_heading_deg - rotate
+        the whole estimate about the entry onto it and rebuild iSAM2 there (re-preintegrated
+        with the Earth rate in the new attitudes): Gauss-Newton from a plan tens of degrees
+        off would relinearise the robust odometer factors at points where Tukey rejects
+        them for good."""
+        self._snapped = True
+        b = self.builder
+        est = self._isam.calculateEstimate()
+        est.insert(values)
+        dpsi = self._heading_misclosure(est)
+        batch_options = self._batch_graph_options
+        log.info("heading misclosure at the %s fix: %.2f deg", self._gnss_priors[-1].name, np.degrees(dpsi))
+        if abs(dpsi) <= self.options.reanchor_heading_deg * DEG_TO_RAD:
+            b.options = batch_options
+            self.graph_options = batch_options
+            old = [self._prior] if self._prior is not None else []
+            self._prior = b._attitude_prior(b.anchor) if batch_options.attitude_prior_sigma_scale > 0 else None
+            if self._prior is not None:
+                graph.add(self._prior)
+            relin = self._isam_update(graph, values, old)
+            relin += self._iterate(self.options.fix_iterations)
+            self._reanchored = 0.0
+            return self._record(k, t0, relin)
+        # rotate the estimate about the vertical through the entry keyframe
+        Rz = _rot_z(dpsi)
+        k_entry = self._gnss_priors[0].keyframe
+        pivot = np.asarray(est.atPose3(X(k_entry)).translation(), float)
+        K = b.n_keyframes
+        rotated = gtsam.Values()
+        positions = []
+        for j in range(K):
+            pose = est.atPose3(X(j))
+            p = pivot + Rz @ (np.asarray(pose.translation(), float) - pivot)
+            rotated.insert(X(j), gtsam.Pose3(gtsam.Rot3(Rz @ pose.rotation().matrix()), p))
+            rotated.insert(V(j), Rz @ np.asarray(est.atVector(V(j)), float))
+            rotated.insert(B(j), est.atConstantBias(B(j)))
+            positions.append(p)
+        rotated.insert(CAL_KEY, est.atVector(CAL_KEY))
+        al = self.alignment
+        R_al = Rz @ np.asarray(al.R_nb, float)
+        bias = self._w_still - R_al.T @ np.asarray(self.frame.earth_rate_n_rad_per_s, float)
+        heading_sigma = al.heading_sigma_rad if self._given_alignment is not None else HEADING_SIGMA_RAD
+        self.alignment = Alignment(al.t_s, R_al, bias, al.level_sigma_rad, heading_sigma)
+        self.graph_options = batch_options
+        nb = self.builder = self._make_builder(self.alignment, batch_options, positions)
+        factors = []
+        for j in range(K):
+            g = nb.keyframe_factors(j)
+            factors.extend(g.at(i) for i in range(g.size()))
+        self._prior = self._find_attitude_prior_list(factors)
+        if nb.final_stage().quantisation == "state":
+            # as fg-batch before its final stage: pulse fractions that fit every increment
+            # the white-quantisation Tukey accepts at the rotated estimate
+            go = batch_options
+            q = nb.quantisation_guess(rotated, OdometerStage(go.odometer_kernel, go.odometer_kernel_threshold,
+                                                             "white"))
+            for j in range(K):
+                rotated.insert(Q(j), np.array([q[j]]))
+        lever = self.config.gnss.lever_arm_b_m
+        for fix in self._gnss_priors:
+            factors.append(gnss_factors.gnss_factor(X(fix.keyframe), fix.p_n_m, lever, fix.sigma_enu_m))
+        self._rebuild(factors, rotated, self._factorization)
+        self._after_update()
+        relin = K * 4 + self._iterate(self.options.fix_iterations)
+        self._reanchored = float(dpsi)
         return self._record(k, t0, relin)
+
+    @staticmethod
+    def _find_attitude_prior_list(factors):
+        for f in factors:
+            if isinstance(f, gtsam.PriorFactorPose3):
+                return f
+        return None
+
+    def _heading_misclosure(self, est: gtsam.Values) -> float:
+        """Rotation about the vertical [rad, counter-clockwise] that takes the live chord
+        between the first and the last GNSS point onto the fixes' own chord."""
+        lever = np.asarray(self.config.gnss.lever_arm_b_m, float)
+        g0, g1 = self._gnss_priors[0], self._gnss_priors[-1]
+
+        def point(g):
+            pose = est.atPose3(X(g.keyframe))
+            return np.asarray(pose.translation(), float) + pose.rotation().matrix() @ lever
+
+        c_est = point(g1) - point(g0)
+        c_fix = g1.p_n_m - g0.p_n_m
+        a = np.arctan2(c_fix[1], c_fix[0]) - np.arctan2(c_est[1], c_est[0])
+        return float((a + np.pi) % (2 * np.pi) - np.pi)
 
     def _estimate_at(self, k: int) -> gtsam.Values:
         isam = self._isam
@@ -423,6 +645,15 @@ class OnlineSmoother:
             v.insert(Q(k), isam.calculateEstimateVector(Q(k)))
         v.insert(CAL_KEY, isam.calculateEstimateVector(CAL_KEY))
         return v
+
+    def _marginal(self, key: int) -> np.ndarray | None:
+        """iSAM2's marginal covariance of ``key``; None if the (Cholesky) factorisation finds
+        it indeterminate."""
+        try:
+            return self._isam.marginalCovariance(key)
+        except RuntimeError:
+            log.warning("marginal covariance of %s is indeterminate", gtsam.DefaultKeyFormatter(key))
+            return None
 
     def _weights(self, k: int) -> tuple[float, float]:
         """Robust weights of the odometer increments ending in the last weight window, at
@@ -459,8 +690,9 @@ class OnlineSmoother:
         pose = isam.calculateEstimatePose3(X(k))
         R = pose.rotation().matrix()
         p = np.asarray(pose.translation(), float)
-        cov = isam.marginalCovariance(X(k))[3:, 3:]
-        sigma = np.sqrt(np.maximum(np.diag(R @ cov @ R.T), 0.0))
+        cov = self._marginal(X(k))
+        sigma = (np.sqrt(np.maximum(np.diag(R @ cov[3:, 3:] @ R.T), 0.0)) if cov is not None
+                 else np.full(3, np.nan))
         v = np.asarray(isam.calculateEstimateVector(V(k)), float)
         if k > 0 and self._live and self._live[-1].keyframe == k - 1:
             p_prev = np.asarray(isam.calculateEstimatePose3(X(k - 1)).translation(), float)

@@ -38,9 +38,12 @@ class OnlineOptions:
     or nearly so."""
     relinearize_skip: int = 1
     """Check for relinearisation every this many updates (1: every keyframe)."""
-    factorization: str = "CHOLESKY"
-    """iSAM2 factorisation: CHOLESKY (fast) or QR (more robust to ill-conditioning;
-    measured about 1.5x slower here)."""
+    factorization: str = "QR"
+    """iSAM2 factorisation: QR, or CHOLESKY (faster, but measured to raise
+    IndeterminantLinearSystem on valid runs: in the exit's still window, where zero
+    velocity, no-motion and the bias random walk give information 1e6..1e10 beside a
+    heading known to degrees; a failed Cholesky update is retried once with iSAM2
+    rebuilt on QR)."""
     wildfire_threshold: float = 1e-3
     """Gauss-Newton wildfire threshold of the partial back-substitution."""
 
@@ -66,6 +69,13 @@ class OnlineOptions:
     final_max_iterations: int = 10
     final_marginals: bool = True
     """Marginal position sigmas of every keyframe in the final estimate (as fg-batch)."""
+
+    reanchor_heading_deg: float = 3.0
+    """When the exit fix arrives and the live plan's entry->exit chord misses the fixes'
+    bearing by more than this, the whole estimate is rotated about the entry onto it
+    and iSAM2 rebuilt there (one batch-sized update) instead of snapping by
+    Gauss-Newton steps (which, from tens of degrees, relinearise the Tukey odometer
+    factors where they reject, for good)."""
 
     # --- initial heading ---------------------------------------------------------------
     heading: str = "alignment"
@@ -106,7 +116,7 @@ class OnlineOptions:
         if self.factorization not in FACTORIZATIONS:
             raise ValueError(f"factorization: {self.factorization!r} is not one of {', '.join(FACTORIZATIONS)}")
         for name in ("relinearize_rot_rad", "relinearize_pos_m", "relinearize_vel_m_per_s", "relinearize_bias",
-                     "relinearize_other", "slip_gate_sigma", "attitude_prior_sigma_scale", "slip_gate_speed_sigma_m_per_s", "heading_sigma_deg", "weight_window_s"):
+                     "relinearize_other", "slip_gate_sigma", "reanchor_heading_deg", "attitude_prior_sigma_scale", "slip_gate_speed_sigma_m_per_s", "heading_sigma_deg", "weight_window_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive")
         for name in ("relinearize_skip", "final_max_iterations"):

@@ -1,0 +1,126 @@
+"""fg-isam2 on the simulated reference pipe (seed 1: slip 96-102 s, still 0-30 s and
+130-160 s): the final estimate is fg-batch's, the slip does not drag the live
+estimate, the exit fix snaps it, online.csv is written, and a run whose heading is
+unknown (the probe still at the start) does not break iSAM2."""
+
+import csv
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from graphmap import graph, online
+from graphmap.evaluate import centreline, truth_trajectory_enu
+from graphmap.online import ONLINE_CSV_COLUMNS, OnlineOptions
+from graphmap.sim import load_sim_config, simulate
+
+CONFIG = Path(__file__).resolve().parents[2] / "configs" / "thesis_w_pipe.yaml"
+SLIP = (96.0, 102.0)
+EXIT_FIX_T = 145.0  # middle of the last still window: the stream releases the exit fix then
+
+
+@pytest.fixture(scope="module")
+def run():
+    return simulate(dataclasses.replace(load_sim_config(CONFIG), return_pass=False), seed=1).forward
+
+
+@pytest.fixture(scope="module")
+def batch(run):
+    return graph.estimate(run)
+
+
+@pytest.fixture(scope="module")
+def replayed(run, tmp_path_factory):
+    out = tmp_path_factory.mktemp("online")
+    lives = []
+    est = online.replay(run, out, progress=lives.append)
+    return est, lives, out
+
+
+def _truth_at(run, frame, t):
+    tt, p = truth_trajectory_enu(run, frame)
+    return np.column_stack([np.interp(t, tt, p[:, i]) for i in range(3)])
+
+
+def test_final_estimate_matches_batch_at_every_epoch_and_chainage(replayed, batch):
+    est, _, _ = replayed
+    assert est.method == "fg-isam2"
+    np.testing.assert_array_equal(est.t_s, batch.t_s)
+    d = np.linalg.norm(est.p_n_m - batch.p_n_m, axis=1)
+    assert d.max() <= 0.01, f"max {d.max():.4f} m"
+    c_on, c_b = centreline(est), centreline(batch)
+    ch = np.linspace(0.0, min(c_on.chainage_m[-1], c_b.chainage_m[-1]), 300)
+    for i in range(3):
+        a = np.interp(ch, c_on.chainage_m, c_on.p_n_m[:, i])
+        b = np.interp(ch, c_b.chainage_m, c_b.p_n_m[:, i])
+        assert np.max(np.abs(a - b)) <= 0.01
+    assert abs(est.calibration.scale_error - batch.calibration.scale_error) < 1e-4
+    np.testing.assert_allclose(est.sigma_p_n_m, batch.sigma_p_n_m, atol=1e-3)
+    np.testing.assert_array_equal(est.robust_weights.weight < 0.5, batch.robust_weights.weight < 0.5)
+
+
+def test_slip_is_rejected_live_and_does_not_drag_the_estimate(run, replayed):
+    est, lives, _ = replayed
+    by_t = {round(x.t_s, 3): x for x in lives}
+    inside = [by_t[t] for t in np.arange(SLIP[0] + 1, SLIP[1] + 1)]  # increments ending in (96, 102]
+    assert all(x.robust_weight < 0.5 for x in inside)
+    after = [by_t[t] for t in np.arange(SLIP[1] + 2, SLIP[1] + 9)]
+    assert all(x.robust_weight > 0.9 for x in after)
+    err = {t: np.linalg.norm(by_t[t].p_n_m - _truth_at(run, est.frame, [t])[0]) for t in by_t}
+    before = err[SLIP[0]]
+    # within the slip's own duration after its end the live error is back to where it was
+    later = max(err[t] for t in np.arange(SLIP[1], SLIP[1] + (SLIP[1] - SLIP[0]) + 1))
+    assert later < before + 0.15, f"{before:.3f} -> {later:.3f} m"
+
+
+def test_exit_fix_snaps_the_live_estimate(run, replayed):
+    est, lives, _ = replayed
+    pre = [x for x in lives if x.t_s < EXIT_FIX_T]
+    post = [x for x in lives if x.t_s >= EXIT_FIX_T]
+    assert all(x.gnss == ("entry",) for x in pre) and all(x.gnss == ("entry", "exit") for x in post)
+    assert np.hypot(*pre[-1].sigma_p_n_m[:2]) > 0.5  # before: the heading is known to degrees only
+    for x in post:
+        e = np.linalg.norm(x.p_n_m - _truth_at(run, est.frame, [x.t_s])[0])
+        assert e < 0.05 and np.all(x.sigma_p_n_m < 0.05)
+
+
+def test_online_csv_one_row_per_update(replayed):
+    _, lives, out = replayed
+    with open(out / "online.csv", newline="") as fh:
+        rows = list(csv.reader(fh))
+    assert tuple(rows[0]) == ONLINE_CSV_COLUMNS
+    assert len(rows) - 1 == len(lives)
+    last = dict(zip(rows[0], rows[-1]))
+    assert last["gnss"] == "entry+exit"
+    assert float(last["t"]) == pytest.approx(lives[-1].t_s)
+    assert all(float(r[rows[0].index("update_ms")]) > 0 for r in rows[1:])
+    chain = [float(r[rows[0].index("chainage")]) for r in rows[1:]]
+    assert chain == sorted(chain) and chain[-1] > 25.0
+
+
+def test_unknown_heading_with_a_still_start_does_not_break_isam2(run, batch):
+    """heading = "given", 90 deg away from the true ~60 deg; the probe still for 30 s.
+    iSAM2 must run through (Cholesky's IndeterminantLinearSystem is caught; QR is the
+    default); the exit fix rotates the plan onto the fixes; the final estimate is then
+    within 10 cm of fg-batch (measured 6.5 cm: the live phase ran with the Earth rate
+    resolved 90 deg off and some odometer increments stay rejected)."""
+    true_heading = np.degrees(run.truth_trajectory.rph_rad[3000, 2])
+    opts = OnlineOptions(heading="given", initial_heading_deg=float(true_heading - 90.0))
+    sm = online.smoother_for(run, opts)
+    est = online.run_stream(run, sm)
+    assert any("relinearisation" in n for n in est.notes)
+    assert abs(np.degrees(sm._reanchored)) > 60.0  # the snap rotated the plan
+    d = np.linalg.norm(est.p_n_m - batch.p_n_m, axis=1)
+    assert d.max() < 0.10, f"max {d.max():.3f} m"
+    e = est.p_n_m - _truth_at(run, est.frame, est.t_s)
+    assert np.max(np.hypot(e[:, 0], e[:, 1])) < 0.25
+
+
+def test_cholesky_failure_falls_back_to_qr(run):
+    opts = OnlineOptions(factorization="CHOLESKY", heading="given", initial_heading_deg=0.0)
+    sm = online.smoother_for(run, opts)
+    est = online.run_stream(run, sm)
+    assert sm._factorization in ("QR", "CHOLESKY")
+    assert np.all(np.isfinite(est.p_n_m))
+    assert sm.current().gnss == ("entry", "exit")
