@@ -63,6 +63,7 @@ def one_seed(args):
         z=(e / est.sigma_p_n_m), k_err=c.scale_error - st.odometer_scale_error, k_sig=c.scale_error_sigma,
         pitch_err=c.mount_pitch_rad - st.mount_pitch_rad, pitch_sig=c.mount_pitch_sigma_rad,
         heading_err=c.mount_heading_rad - st.mount_heading_rad, heading_sig=c.mount_heading_sigma_rad,
+        true_pitch=st.mount_pitch_rad, true_heading=st.mount_heading_rad,
         slip_w=w.weight[in_slip].tolist(), other_rejected=int(np.sum(w.weight[~in_slip] < 0.5)),
         runtime=est.runtime_s, e=e, chain=chain, sigma=est.sigma_p_n_m, t=est.t_s)
 
@@ -115,18 +116,22 @@ def accuracy(seeds, opts_dict, label, plot=True):
                      f"{np.median(per_seed[:, 1]):.2f} / {np.median(per_seed[:, 2]):.2f}).")
     zk = np.array([r["k_err"] / r["k_sig"] for r in slip])
     zp = np.array([r["pitch_err"] / r["pitch_sig"] for r in slip])
+    zh = np.array([r["heading_err"] / r["heading_sig"] for r in slip])
     lines.append(f"Calibration consistency (with slip): RMS(err/sigma) scale {np.sqrt(np.mean(zk ** 2)):.2f}, "
-                 f"mount pitch {np.sqrt(np.mean(zp ** 2)):.2f}; median reported sigma: scale "
+                 f"mount pitch {np.sqrt(np.mean(zp ** 2)):.2f}, mount heading {np.sqrt(np.mean(zh ** 2)):.2f}; "
+                 f"median reported sigma: scale "
                  f"{100 * med([r['k_sig'] for r in slip]):.3f} %, pitch "
                  f"{np.degrees(med([r['pitch_sig'] for r in slip])):.3f} deg, heading "
                  f"{np.degrees(med([r['heading_sig'] for r in slip])):.3f} deg.")
     lines.append(f"Estimation time (estimate() alone, 2 processes sharing 2 cores): median "
                  f"{med([r['runtime'] for r in res]):.2f} s.")
-    lines += ["", "| seed | max h (slip) | max v (slip) | max h (no slip) | max v (no slip) | k err % | pitch err deg |",
-              "|---|---|---|---|---|---|---|"]
+    lines += ["", "| seed | max h (slip) | max v (slip) | max h (no slip) | max v (no slip) | k err % | pitch err deg "
+                  "| heading err deg | true pitch, heading deg |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for s, c in zip(slip, clean):
         lines.append(f"| {s['seed']} | {s['max_h']:.4f} | {s['max_v']:.4f} | {c['max_h']:.4f} | {c['max_v']:.4f} | "
-                     f"{100 * s['k_err']:+.3f} | {np.degrees(s['pitch_err']):+.3f} |")
+                     f"{100 * s['k_err']:+.3f} | {np.degrees(s['pitch_err']):+.3f} | {np.degrees(s['heading_err']):+.3f} "
+                     f"| {np.degrees(s['true_pitch']):+.2f}, {np.degrees(s['true_heading']):+.2f} |")
     if plot:
         _plot(slip[:4], OUT / f"fg_{label}_error_sigma.png")
         lines += ["", f"![error and sigma](fg_{label}_error_sigma.png)"]

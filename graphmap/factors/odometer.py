@@ -26,10 +26,15 @@ Coriolis (2 omega_ie x v ~ 4e-5 m/s^2) and the change of gravity across the pipe
 Factors (calibration variable ``cal = [k, mount_pitch, mount_heading]``)::
 
     distance:       e = (1 + k) x_o(cal)^T w - z          z = pulses * metres_per_pulse
-    non-holonomic:  e = [y_o(cal)^T w, z_o(cal)^T w]      (wheel's sideways, vertical displacement
-                                                           in the odometer frame: the thesis' model)
-    body non-holonomic: e = [e_y^T, e_z^T] (w - lever_term)  (the IMU point's, in the body frame:
-                                                           the simulator's model, body x on the pipe)
+    non-holonomic:  e = [y_o(cal)^T u, z_o(cal)^T u]      sideways / vertical displacement in the
+                                                           odometer frame of the point
+                    u = w - lever_term                    the IMU point (default): the probe moves
+                                                           along x_o and the IMU sits on its axis
+                                                           (graphmap.sim, thesis Eq. 5.53; the EKF's
+                                                           default), so in a bend the wheel contact
+                                                           has the sideways motion omega x lever
+                    u = w                                 the wheel contact (the thesis' Eq. 5.41
+                                                           vehicle-frame model, ``at_wheel=True``)
 
 Keys of both: pose X_i (Pose3), velocity V_i (Vector3), bias B_i
 (imuBias.ConstantBias, [accelerometer, gyro]), calibration (Vector3).
@@ -203,11 +208,15 @@ def distance_error_and_jacobians(R_nb: np.ndarray, v_n: np.ndarray, b_a: np.ndar
 
 # --- non-holonomic factor ----------------------------------------------------------------
 def nonholonomic_error_and_jacobians(R_nb: np.ndarray, v_n: np.ndarray, b_a: np.ndarray, cal: np.ndarray,
-                                     pre: WheelPreintegration, g_n: np.ndarray):
-    """e (2,) = [y_o^T w, z_o^T w] (the wheel's sideways and vertical displacement, zero
-    in a pipe), and e_H_pose (2x6), e_H_v (2x3), e_H_bias (2x6), e_H_cal (2x3)."""
+                                     pre: WheelPreintegration, g_n: np.ndarray, at_wheel: bool = False):
+    """e (2,) = [y_o^T u, z_o^T u]: the sideways and vertical displacement in the odometer
+    frame of the IMU point (u = w - lever_term; default) or of the wheel contact
+    (u = w; ``at_wheel``), zero in a pipe; and e_H_pose (2x6), e_H_v (2x3), e_H_bias (2x6),
+    e_H_cal (2x3). lever_term is a constant of the preintegration (no state enters it)."""
     pitch, heading = float(cal[1]), float(cal[2])
     w, w_H_rot, w_H_v, w_H_ba = wheel_displacement(R_nb, v_n, b_a, pre, g_n)
+    if not at_wheel:
+        w = w - pre.lever_term
     (_, y_o, z_o), (_, y_o_H_p, z_o_H_p), (_, y_o_H_h, z_o_H_h) = odometer_axes_b(pitch, heading)
     E = np.vstack([y_o, z_o])
     e = E @ w
@@ -220,18 +229,10 @@ def nonholonomic_error_and_jacobians(R_nb: np.ndarray, v_n: np.ndarray, b_a: np.
     return e, e_H_pose, e_H_v, e_H_bias, e_H_cal
 
 
-def body_nonholonomic_error_and_jacobians(R_nb: np.ndarray, v_n: np.ndarray, b_a: np.ndarray,
-                                          pre: WheelPreintegration, g_n: np.ndarray):
-    """Non-holonomic constraint on the IMU point in the body frame (the probe's body x
-    follows the pipe, as in graphmap.sim): e (2,) = [e_y, e_z] . (w - lever_term), and
-    e_H_pose (2x6), e_H_v (2x3), e_H_bias (2x6)."""
-    w, w_H_rot, w_H_v, w_H_ba = wheel_displacement(R_nb, v_n, b_a, pre, g_n)
-    e = (w - pre.lever_term)[1:]
-    e_H_pose = np.zeros((2, 6))
-    e_H_pose[:, :3] = w_H_rot[1:]
-    e_H_bias = np.zeros((2, 6))
-    e_H_bias[:, :3] = w_H_ba[1:]
-    return e, e_H_pose, w_H_v[1:], e_H_bias
+def _yz_o(cal):
+    sp, cp = np.sin(cal[1]), np.cos(cal[1])
+    sh, ch = np.sin(cal[2]), np.cos(cal[2])
+    return np.array([[-sh, ch, 0.0], [ch * sp, sh * sp, cp]])
 
 
 # --- gtsam wrappers --------------------------------------------------------------------
@@ -288,38 +289,20 @@ def distance_factor(pose_key: int, vel_key: int, bias_key: int, cal_key: int, pr
 
 
 def nonholonomic_factor(pose_key: int, vel_key: int, bias_key: int, cal_key: int, pre: WheelPreintegration,
-                        g_n: np.ndarray, noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
-    """CustomFactor constraining the wheel's sideways/vertical displacement over ``pre`` to zero."""
+                        g_n: np.ndarray, noise: gtsam.noiseModel.Base, at_wheel: bool = False) -> gtsam.CustomFactor:
+    """CustomFactor constraining the sideways/vertical displacement in the odometer frame over
+    ``pre`` to zero: of the IMU point (default) or of the wheel contact (``at_wheel``)."""
     keys = [pose_key, vel_key, bias_key, cal_key]
     g_n = np.asarray(g_n, float)
+    offset = np.zeros(3) if at_wheel else pre.lever_term
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H):
         R, v, b_a, cal = _unpack(values, keys)
-        e, *J = nonholonomic_error_and_jacobians(R, v, b_a, cal, pre, g_n)
-        if H is not None:
-            for i in range(4):
-                H[i] = J[i]
-        return e
-
-    return gtsam.CustomFactor(noise, keys, error)
-
-
-def body_nonholonomic_factor(pose_key: int, vel_key: int, bias_key: int, pre: WheelPreintegration,
-                             g_n: np.ndarray, noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
-    """CustomFactor: the IMU point's sideways/vertical body-frame displacement over ``pre`` is zero."""
-    keys = [pose_key, vel_key, bias_key]
-    g_n = np.asarray(g_n, float)
-
-    def error(this: gtsam.CustomFactor, values: gtsam.Values, H):
-        pose = values.atPose3(keys[0])
         if H is None:
-            return (_w_only(pose.rotation().matrix(), values.atVector(keys[1]),
-                            values.atConstantBias(keys[2]).accelerometer(), pre, g_n) - pre.lever_term)[1:]
-        e, *J = body_nonholonomic_error_and_jacobians(pose.rotation().matrix(), values.atVector(keys[1]),
-                                                      values.atConstantBias(keys[2]).accelerometer(), pre, g_n)
-        if H is not None:
-            for i in range(3):
-                H[i] = J[i]
+            return _yz_o(cal) @ (_w_only(R, v, b_a, pre, g_n) - offset)
+        e, *J = nonholonomic_error_and_jacobians(R, v, b_a, cal, pre, g_n, at_wheel)
+        for i in range(4):
+            H[i] = J[i]
         return e
 
     return gtsam.CustomFactor(noise, keys, error)

@@ -363,10 +363,8 @@ class GraphBuilder:
                                       float(self.distance_m[i]), noise, (Q(i), Q(k)) if q_states else None))
             nhc_noise = robust(o.nonholonomic_kernel, o.nonholonomic_kernel_threshold,
                                gtsam.noiseModel.Isotropic.Sigma(2, float(self.nhc_sigma_m[i])))
-            if o.nonholonomic_frame == "odometer":
-                g.add(odo.nonholonomic_factor(X(i), V(i), B(i), CAL_KEY, self.pre[i], self.g_n, nhc_noise))
-            else:
-                g.add(odo.body_nonholonomic_factor(X(i), V(i), B(i), self.pre[i], self.g_n, nhc_noise))
+            g.add(odo.nonholonomic_factor(X(i), V(i), B(i), CAL_KEY, self.pre[i], self.g_n, nhc_noise,
+                                          at_wheel=o.nonholonomic_point == "wheel"))
             if self.still_window[i] >= 0 and self.still_window[i] == self.still_window[k]:
                 g.add(zv.no_motion_factor(X(i), X(k), o.no_motion_sigma_rad, o.no_motion_sigma_m))
         if q_states:

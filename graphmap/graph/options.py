@@ -61,11 +61,13 @@ class GraphOptions:
     """Sideways / vertical velocity of the wheel contact in the odometer frame
     (1-sigma, a probe centred in a pipe); the displacement sigma over an interval
     is this x the interval."""
-    nonholonomic_frame: str = "body"
-    """Which motion has no sideways/vertical component: "body" - the IMU point along
-    body x (graphmap.sim: the body follows the pipe tangent, the odometer axis is
-    the mount-rotated x_o); "odometer" - the wheel contact point along x_o (the
-    thesis' vehicle-frame model; makes the mount angles observable)."""
+    nonholonomic_point: str = "imu"
+    """Which point has no sideways/vertical motion in the odometer frame (x_o = R_bo e_x,
+    the mount angles being states): "imu" - the IMU point (the probe moves along its
+    odometer axis with the IMU on that axis, the IMU's own x leaning by the mount angles:
+    graphmap.sim, thesis Eq. 5.53, the EKF's default); "wheel" - the wheel contact (the
+    thesis' Eq. 5.41 vehicle-frame form; in a bend the contact's omega x lever is then
+    wrongly constrained: 0.1 m per second in the simulated joints)."""
     nonholonomic_kernel: str = "huber"
     nonholonomic_kernel_threshold: float = 3.0
 
@@ -111,6 +113,41 @@ class GraphOptions:
     no_motion_sigma_m: float = 1e-3
     """... and translation sigma."""
 
+    # --- pipe geometry (graphmap.graph.pipefactors; added after a first solve) ---------
+    straight_sections: bool = True
+    """Detect straight sections on the first solution (graphmap.graph.sections) and
+    constrain every keyframe inside one onto the line through its first and last
+    keyframe, then re-solve. A continuously curving pipe yields no section."""
+    straight_sigma_m: float = 0.005
+    """1-sigma of a keyframe's offset from its section's line (pipe straightness and
+    the probe's play in the pipe)."""
+    straight_kernel: str = "tukey"
+    """Robust kernel of the straight-section factors (Block reweighting: a point far
+    off the line, e.g. a section wrongly laid over a bend, is rejected as a whole)."""
+    straight_kernel_threshold: float = 4.685
+    section_max_curvature_rad_per_m: float = 0.3 * DEG
+    """Straight candidates: curvature of the estimated track (over 1 m) below this."""
+    section_min_length_m: float = 3.0
+    """... at least this long after trimming 0.3 m of bend tails at each end."""
+    section_max_turn_rad: float = 0.5 * DEG
+    """... and turning by less than this between their first and last metre."""
+    joints: bool = True
+    """With run.yaml pipe_section_m: consecutive detected bends a whole number of pipe
+    lengths apart are joints; the track's arc length between them is constrained to
+    that length (calibrates the odometer scale without the GNSS ends). The simulator
+    has no joint shocks: bends (concentrated rotations) stand for the joints."""
+    joint_sigma_m: float = 0.01
+    """1-sigma of the arc length between two joints (joint location on the estimate)."""
+    joint_kernel: str = "tukey"
+    joint_kernel_threshold: float = 4.685
+    joint_min_bend_rad: float = 2.0 * DEG
+    """A bend (curvature above 2 deg/m) counts when it turns the track by at least this."""
+    control_points: bool = True
+    """Use gnss.csv fixes other than entry/exit: with a time t, as a fix of the GNSS point
+    at t (interpolated from the keyframe before with the IMU); with only a chainage,
+    at the instant the first solution passed that chainage (added with the pipe
+    factors). False: entry and exit only."""
+
     # --- uncertainty and solver ---------------------------------------------------------
     marginals: bool = True
     """Compute marginal covariances (sigma_p_n_m, calibration sigmas)."""
@@ -123,7 +160,8 @@ class GraphOptions:
     lm_absolute_error_tol: float = 1e-4
 
     def __post_init__(self) -> None:
-        for name in ("odometer_kernel", "warm_start_kernel", "nonholonomic_kernel"):
+        for name in ("odometer_kernel", "warm_start_kernel", "nonholonomic_kernel", "straight_kernel",
+                     "joint_kernel"):
             if getattr(self, name) not in KERNELS:
                 raise ValueError(f"{name}: {getattr(self, name)!r} is not one of {', '.join(KERNELS)}")
         if self.odometer_quantisation not in QUANTISATION:
@@ -131,8 +169,8 @@ class GraphOptions:
                              f"{', '.join(QUANTISATION)}")
         if self.imu_samples not in ("instant", "average"):
             raise ValueError(f"imu_samples: {self.imu_samples!r} is not instant or average")
-        if self.nonholonomic_frame not in ("body", "odometer"):
-            raise ValueError(f"nonholonomic_frame: {self.nonholonomic_frame!r} is not body or odometer")
+        if self.nonholonomic_point not in ("imu", "wheel"):
+            raise ValueError(f"nonholonomic_point: {self.nonholonomic_point!r} is not imu or wheel")
         if not self.keyframe_interval_s > 0:
             raise ValueError("keyframe_interval_s must be positive")
         if not self.output_interval_s > 0:

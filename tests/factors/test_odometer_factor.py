@@ -9,8 +9,6 @@ import pytest
 from graphmap.factors._so3 import exp_so3
 from graphmap.factors.odometer import (
     WheelPreintegration,
-    body_nonholonomic_error_and_jacobians,
-    body_nonholonomic_factor,
     distance_error_and_jacobians,
     distance_factor,
     nonholonomic_error_and_jacobians,
@@ -69,18 +67,32 @@ def test_distance_jacobians_match_numerical(seed):
         np.testing.assert_allclose(analytic, numeric, atol=1e-7, rtol=1e-6)
 
 
-@pytest.mark.parametrize("seed", range(5))
-def test_nonholonomic_jacobians_match_numerical(seed):
+@pytest.mark.parametrize("at_wheel", [False, True])
+@pytest.mark.parametrize("seed", range(4))
+def test_nonholonomic_jacobians_match_numerical(seed, at_wheel):
     rng = np.random.default_rng(100 + seed)
     pre = _random_pre(rng)
     R, _, v, b_a, cal = _state(rng)
 
     def fun(R_, v_, b_, c_):
-        return nonholonomic_error_and_jacobians(R_, v_, b_, c_, pre, G_N)[0]
+        return nonholonomic_error_and_jacobians(R_, v_, b_, c_, pre, G_N, at_wheel)[0]
 
-    _, *H = nonholonomic_error_and_jacobians(R, v, b_a, cal, pre, G_N)
+    _, *H = nonholonomic_error_and_jacobians(R, v, b_a, cal, pre, G_N, at_wheel)
     for analytic, numeric in zip(H, _numerical(fun, R, v, b_a, cal)):
         np.testing.assert_allclose(analytic, numeric, atol=1e-7, rtol=1e-6)
+
+
+def test_nonholonomic_points_differ_by_the_lever_term():
+    """The IMU-point form removes the wheel's rotation-induced motion (omega x lever)."""
+    rng = np.random.default_rng(5)
+    pre = _random_pre(rng)
+    R, _, v, b_a, cal = _state(rng)
+    e_imu = nonholonomic_error_and_jacobians(R, v, b_a, cal, pre, G_N)[0]
+    e_wheel = nonholonomic_error_and_jacobians(R, v, b_a, cal, pre, G_N, at_wheel=True)[0]
+    from graphmap.factors.odometer import odometer_axes_b
+    (_, y_o, z_o), _, _ = odometer_axes_b(cal[1], cal[2])
+    np.testing.assert_allclose(e_wheel - e_imu, [y_o @ pre.lever_term, z_o @ pre.lever_term], atol=1e-14)
+    assert np.linalg.norm(e_wheel - e_imu) > 1e-4
 
 
 def _constant_turn(n=200, dt=0.005):
@@ -173,6 +185,8 @@ def test_custom_factors_linearize_to_the_pure_functions():
          lambda: distance_error_and_jacobians(R, v, b_a, cal, pre, G_N, 0.3)),
         (nonholonomic_factor(1, 2, 3, 4, pre, G_N, unit2),
          lambda: nonholonomic_error_and_jacobians(R, v, b_a, cal, pre, G_N)),
+        (nonholonomic_factor(1, 2, 3, 4, pre, G_N, unit2, at_wheel=True),
+         lambda: nonholonomic_error_and_jacobians(R, v, b_a, cal, pre, G_N, True)),
     ]:
         e, *H = fun()
         lin = factor.linearize(values)
@@ -180,28 +194,6 @@ def test_custom_factors_linearize_to_the_pure_functions():
         np.testing.assert_allclose(A, np.hstack(H), atol=1e-12)
         np.testing.assert_allclose(b, -e, atol=1e-12)
         assert factor.error(values) == pytest.approx(0.5 * float(e @ e))
-
-
-@pytest.mark.parametrize("seed", range(3))
-def test_body_nonholonomic_jacobians_match_numerical(seed):
-    rng = np.random.default_rng(200 + seed)
-    pre = _random_pre(rng)
-    R, _, v, b_a, cal = _state(rng)
-
-    def fun(R_, v_, b_, c_):
-        return body_nonholonomic_error_and_jacobians(R_, v_, b_, pre, G_N)[0]
-
-    _, *H = body_nonholonomic_error_and_jacobians(R, v, b_a, pre, G_N)
-    num = _numerical(fun, R, v, b_a, cal)
-    for analytic, numeric in zip(H, num[:3]):
-        np.testing.assert_allclose(analytic, numeric, atol=1e-7, rtol=1e-6)
-    np.testing.assert_array_equal(num[3], 0.0)  # no calibration dependence
-    values = gtsam.Values()
-    values.insert(1, gtsam.Pose3(gtsam.Rot3(R), np.zeros(3)))
-    values.insert(2, v)
-    values.insert(3, gtsam.imuBias.ConstantBias(b_a, np.zeros(3)))
-    A, b = body_nonholonomic_factor(1, 2, 3, pre, G_N, gtsam.noiseModel.Unit.Create(2)).linearize(values).jacobian()
-    np.testing.assert_allclose(A, np.hstack(H), atol=1e-12)
 
 
 def test_error_only_path_equals_full_evaluation():
@@ -221,5 +213,7 @@ def test_error_only_path_equals_full_evaluation():
     assert distance_factor(1, 2, 3, 4, pre, G_N, 0.3, unit1).error(values) == pytest.approx(0.5 * e @ e)
     eq = distance_error_and_jacobians(R, v, b_a, cal, pre, G_N, 0.3 + 0.03 - 0.01)[0]
     assert distance_factor(1, 2, 3, 4, pre, G_N, 0.3, unit1, (5, 6)).error(values) == pytest.approx(0.5 * eq @ eq)
-    eb = body_nonholonomic_error_and_jacobians(R, v, b_a, pre, G_N)[0]
-    assert body_nonholonomic_factor(1, 2, 3, pre, G_N, unit2).error(values) == pytest.approx(0.5 * eb @ eb)
+    for at_wheel in (False, True):
+        en = nonholonomic_error_and_jacobians(R, v, b_a, cal, pre, G_N, at_wheel)[0]
+        f = nonholonomic_factor(1, 2, 3, 4, pre, G_N, unit2, at_wheel)
+        assert f.error(values) == pytest.approx(0.5 * en @ en)
