@@ -20,8 +20,11 @@ in between (preintegration with the accelerometer bias estimate ``b_a_hat``)::
     dR, dv: rotation and velocity increments preintegrated from i.
 
 The gyro-bias sensitivity of ``A, B, c`` is neglected (an 18 deg/h bias tilts a
-1 s increment by 1e-4 rad: a second-order effect on the distance), as are
-Coriolis (2 omega_ie x v ~ 4e-5 m/s^2) and the change of gravity across the pipe.
+1 s increment by 1e-4 rad: a second-order effect on the distance), as is Coriolis
+(2 omega_ie x v ~ 4e-5 m/s^2); the change of gravity across the pipe enters through
+the corrected specific force (``GraphBuilder``). Measured at the true states of a
+noiseless simulated run (tests/graph/test_factors_at_truth.py): distance residual
+< 6e-5 m and IMU-point non-holonomic residual < 3e-5 m per 1 s interval.
 
 Factors (calibration variable ``cal = [k, mount_pitch, mount_heading]``)::
 

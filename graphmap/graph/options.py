@@ -53,6 +53,12 @@ class GraphOptions:
     (measured: the scale error is then observed to ~0.05 %, against ~0.4 % with
     "white"). "white": independent increments, variance mpp^2/6 each (difference of
     two uniform fractions). "none": ignored."""
+    quantisation_prior_sigma_scale: float = 1.0
+    """Multiplies the quantisation states' prior sigma mpp / sqrt(12) (the moment-matched
+    Gaussian of the uniform fraction). It is what limits a noiseless run (measured,
+    simulate(ideal=True), seed 1: 17 mm horizontal / 1.4 mm vertical at 1; with it at
+    1000 - the increments then carry no information - 0.5 mm / 0.03 mm: every other
+    factor is exact at the true states to < 0.1 mm). Keep 1 for real data."""
     odometer_distance_noise_m_per_rts: float | None = None
     """White wheel-distance noise density [m / sqrt(s)]: adds density^2 * interval
     to the distance variance. None: run.yaml odometer.velocity_noise_m_per_s x

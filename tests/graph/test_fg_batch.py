@@ -31,7 +31,7 @@ def test_noiseless_run_is_recovered(cfg):
     """ideal=True: no sensor errors, only pulse quantisation. With the IMU trusted as
     noiseless (noise scales 0.01) the track is recovered to ~1 cm horizontally (the GNSS
     fixes' declared 1 cm sigma leaves the heading free at that level) and to ~1 mm in
-    height (measured: 13 mm / 1.4 mm)."""
+    height (measured: 17 mm / 1.4 mm; the quantisation prior limits it, see below)."""
     run = simulate(cfg, seed=1, ideal=True).forward
     est = graph.estimate(run, GraphOptions(imu_noise_scale=0.01, bias_random_walk_scale=0.01))
     e = _errors(run, est)
@@ -42,6 +42,20 @@ def test_noiseless_run_is_recovered(cfg):
     # output: IMU rate, passes through the keyframes, sigma everywhere
     assert len(est.t_s) == len(run.imu.t_s)
     assert np.all(np.isfinite(est.sigma_p_n_m)) and np.all(est.sigma_p_n_m > 0)
+
+
+def test_noiseless_run_to_a_millimetre_without_the_quantisation_prior(cfg):
+    """What limits the noiseless run above is the pulse quantisation: its Gaussian
+    prior (sigma mpp / sqrt(12) = 12 mm per keyframe) pulls the uncounted fractions
+    towards half a pulse. Made uninformative, the rest of the model (IMU, wheel
+    preintegration, non-holonomic, GNSS, still factors) recovers the track to below a
+    millimetre (measured 0.46 mm / 0.03 mm)."""
+    run = simulate(cfg, seed=1, ideal=True).forward
+    est = graph.estimate(run, GraphOptions(imu_noise_scale=0.01, bias_random_walk_scale=0.01,
+                                           quantisation_prior_sigma_scale=1000.0, marginals=False))
+    e = _errors(run, est)
+    assert np.max(np.hypot(e[:, 0], e[:, 1])) < 0.002
+    assert np.max(np.abs(e[:, 2])) < 0.0005
 
 
 def test_slip_is_down_weighted(cfg):
