@@ -38,10 +38,22 @@ fg:
   # "white"). "white": independent increments, variance mpp^2/6 each (difference of two
   # uniform fractions). "none": ignored.
   odometer_quantisation: state
+  # Multiplies the quantisation states' prior sigma mpp / sqrt(12) (the moment-matched
+  # Gaussian of the uniform fraction). It is what limits a noiseless run (measured,
+  # simulate(ideal=True), seed 1: 17 mm horizontal / 1.4 mm vertical at 1; with it at
+  # 1000 - the increments then carry no information - 0.5 mm / 0.03 mm: every other
+  # factor is exact at the true states to < 0.1 mm). Keep 1 for real data.
+  quantisation_prior_sigma_scale: 1.0
   # White wheel-distance noise density [m / sqrt(s)]: adds density^2 * interval to the
   # distance variance. None: run.yaml odometer.velocity_noise_m_per_s x sqrt(0.01 s)
   # (that noise white at 100 Hz).
   odometer_distance_noise_m_per_rts: null
+  # Add to each increment's variance what the IMU's white noise puts into the predicted
+  # wheel displacement over the interval (accelerometer q_a^2 T^3 / 3, gyro through the
+  # tilt of gravity g^2 q_g^2 T^5 / 20; the factor sees the IMU only from keyframe i):
+  # 2.1 -> 2.4 mm per 1 s with the thesis IMU. Without it ~0.7 sound increments per 30 m
+  # run were rejected as slips.
+  odometer_imu_noise_floor: true
   # Sideways / vertical velocity of the wheel contact in the odometer frame (1-sigma, a
   # probe centred in a pipe); the displacement sigma over an interval is this x the
   # interval.
@@ -91,6 +103,39 @@ fg:
   no_motion_sigma_rad: 0.0001
   # ... and translation sigma.
   no_motion_sigma_m: 0.001
+  # Detect straight sections on the first solution (graphmap.graph.sections) and
+  # constrain every keyframe inside one onto the line through its first and last
+  # keyframe, then re-solve. A continuously curving pipe yields no section.
+  straight_sections: true
+  # 1-sigma of a keyframe's offset from its section's line (pipe straightness and the
+  # probe's play in the pipe).
+  straight_sigma_m: 0.005
+  # Robust kernel of the straight-section factors (Block reweighting: a point far off
+  # the line, e.g. a section wrongly laid over a bend, is rejected as a whole).
+  straight_kernel: tukey
+  straight_kernel_threshold: 4.685
+  # Straight candidates: curvature of the estimated track (over 1 m) below this.
+  section_max_curvature_rad_per_m: 0.005235987755982988
+  # ... at least this long after trimming 0.3 m of bend tails at each end.
+  section_min_length_m: 3.0
+  # ... and turning by less than this between their first and last metre.
+  section_max_turn_rad: 0.008726646259971648
+  # With run.yaml pipe_section_m: consecutive detected bends a whole number of pipe
+  # lengths apart are joints; the track's arc length between them is constrained to that
+  # length (calibrates the odometer scale without the GNSS ends). The simulator has no
+  # joint shocks: bends (concentrated rotations) stand for the joints.
+  joints: true
+  # 1-sigma of the arc length between two joints (joint location on the estimate).
+  joint_sigma_m: 0.01
+  joint_kernel: tukey
+  joint_kernel_threshold: 4.685
+  # A bend (curvature above 2 deg/m) counts when it turns the track by at least this.
+  joint_min_bend_rad: 0.03490658503988659
+  # Use gnss.csv fixes other than entry/exit: with a time t, as a fix of the GNSS point
+  # at t (interpolated from the keyframe before with the IMU); with only a chainage, at
+  # the instant the first solution passed that chainage (added with the pipe factors).
+  # False: entry and exit only.
+  control_points: true
   # Compute marginal covariances (sigma_p_n_m, calibration sigmas).
   marginals: true
   lm_max_iterations: 50
@@ -100,6 +145,12 @@ fg:
   lm_lambda_max: 100000000.0
   lm_relative_error_tol: 1e-06
   lm_absolute_error_tol: 0.0001
+  # Stop when an accepted step lowers the error (0.5 chi^2) by less than this times the
+  # number of keyframes (or lm_absolute_error_tol, whichever is larger): a per-variable
+  # tolerance, so long runs are not iterated for decreases far below their noise (30 m:
+  # 0.016; 1 km: 0.34). Measured on the 30 m run: 19 -> 14 LM iterations over the three
+  # stages, estimate() 1.5 -> 1.1 s, the track unchanged to 0.01 mm.
+  lm_error_tol_per_keyframe: 0.0001
 
 # --- EKF family (ekf-lc, ekf-lc-scale, ekf-tc, ekf-tc-robust, ekf-tc-robust-fb) ------
 ekf:

@@ -63,6 +63,12 @@ class GraphOptions:
     """White wheel-distance noise density [m / sqrt(s)]: adds density^2 * interval
     to the distance variance. None: run.yaml odometer.velocity_noise_m_per_s x
     sqrt(0.01 s) (that noise white at 100 Hz)."""
+    odometer_imu_noise_floor: bool = True
+    """Add to each increment's variance what the IMU's white noise puts into the predicted
+    wheel displacement over the interval (accelerometer q_a^2 T^3 / 3, gyro through the
+    tilt of gravity g^2 q_g^2 T^5 / 20; the factor sees the IMU only from keyframe i):
+    2.1 -> 2.4 mm per 1 s with the thesis IMU. Without it ~0.7 sound increments per 30 m
+    run were rejected as slips."""
     nonholonomic_sigma_m_per_s: float = 0.01
     """Sideways / vertical velocity of the wheel contact in the odometer frame
     (1-sigma, a probe centred in a pipe); the displacement sigma over an interval
@@ -164,6 +170,12 @@ class GraphOptions:
     lm_lambda_max: float = 1e8
     lm_relative_error_tol: float = 1e-6
     lm_absolute_error_tol: float = 1e-4
+    lm_error_tol_per_keyframe: float = 1e-4
+    """Stop when an accepted step lowers the error (0.5 chi^2) by less than this times the
+    number of keyframes (or lm_absolute_error_tol, whichever is larger): a per-variable
+    tolerance, so long runs are not iterated for decreases far below their noise
+    (30 m: 0.016; 1 km: 0.34). Measured on the 30 m run: 19 -> 14 LM iterations over the
+    three stages, estimate() 1.5 -> 1.1 s, the track unchanged to 0.01 mm."""
 
     def __post_init__(self) -> None:
         for name in ("odometer_kernel", "warm_start_kernel", "nonholonomic_kernel", "straight_kernel",
@@ -182,11 +194,12 @@ class GraphOptions:
         if not self.output_interval_s > 0:
             raise ValueError("output_interval_s must be positive")
 
-    def lm_settings(self) -> LMSettings:
+    def lm_settings(self, n_keyframes: int = 0) -> LMSettings:
         return LMSettings(max_iterations=self.lm_max_iterations, lambda_initial=self.lm_lambda_initial,
                           lambda_factor=self.lm_lambda_factor, lambda_min=self.lm_lambda_min,
                           lambda_max=self.lm_lambda_max, relative_error_tol=self.lm_relative_error_tol,
-                          absolute_error_tol=self.lm_absolute_error_tol)
+                          absolute_error_tol=max(self.lm_absolute_error_tol,
+                                                 self.lm_error_tol_per_keyframe * n_keyframes))
 
     def with_(self, **changes) -> "GraphOptions":
         return replace(self, **changes)
