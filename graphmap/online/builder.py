@@ -65,6 +65,8 @@ class StreamingBuilder(GraphBuilder):
     window (``t_s``); keyframes up to it are preprocessed together (``start``), later
     ones one at a time (``extend``)."""
 
+    key_offset = 0  # GraphBuilder's key shift (one pass per builder here)
+
     def __init__(self, config: RunConfig, options: GraphOptions, frame: LocalFrame, alignment,
                  stationary_s, imu_dt_s: float, t0_s: float):
         # GraphBuilder.__init__ is not called: it needs the whole run.
@@ -145,10 +147,12 @@ class StreamingBuilder(GraphBuilder):
     def _add_interval(self, t, omega_hold, f_hold, count_end: int, R_start_second_pass: np.ndarray,
                       p_start_n_m: np.ndarray | None = None):
         if self.options.gravity_correction and p_start_n_m is not None:
-            # as GraphBuilder._gravity_anomaly_b, at the interval's start (the anomaly
-            # changes by 2e-7 rad per metre: constant over an interval)
+            # as GraphBuilder._gravity_anomaly_b (R_s^T (g(p) - g(origin)) per sample), with
+            # the anomaly at the interval's start (it changes by 2e-7 rad per metre)
             dg_n = self.frame.gravity_at_n(np.asarray(p_start_n_m, float)[None])[0] - self.g_n
-            f_hold = f_hold + R_start_second_pass.T @ dg_n
+            R_s = R_start_second_pass @ rotation_chain(self._omega_nb(omega_hold, R_start_second_pass),
+                                                       np.diff(t))[:-1]
+            f_hold = f_hold + np.einsum("nji,j->ni", R_s, dg_n)
         pre = self._interval(t, omega_hold, f_hold, R_start_second_pass)
         self.pre.append(pre)
         pim = gtsam.PreintegratedCombinedMeasurements(
@@ -160,12 +164,26 @@ class StreamingBuilder(GraphBuilder):
         pulses = int(count_end - self.counts[-1])
         self.pulses.append(pulses)
         self.distance_m.append(pulses * self.mpp)
-        var_jitter = self.density ** 2 * pre.dt_s
+        var_jitter = self._jitter_variance(pre.dt_s)
         self.distance_sigma_m["state"].append(float(np.sqrt(max(var_jitter, 1e-12))))
         self.distance_sigma_m["none"].append(float(np.sqrt(max(var_jitter, 1e-12))))
         self.distance_sigma_m["white"].append(float(np.sqrt(var_jitter + self.mpp ** 2 / 6.0)))
         self.nhc_sigma_m.append(max(self.options.nonholonomic_sigma_m_per_s * pre.dt_s, 1e-6))
         self.counts.append(int(count_end))
+
+    def _jitter_variance(self, dt_s: float) -> float:
+        """Variance of an increment's distance besides quantisation (mirrors
+        GraphBuilder.__init__: wheel noise, and the IMU noise floor of the predicted
+        displacement when GraphOptions.odometer_imu_noise_floor is on)."""
+        o = self.options
+        var = self.density ** 2 * dt_s
+        if getattr(o, "odometer_imu_noise_floor", False):
+            s_imu = getattr(o, "imu_noise_scale", 1.0)
+            imu = self.run.config.imu
+            q_a = s_imu * imu.accel_noise_m_per_s2_rthz
+            q_g = s_imu * imu.gyro_noise_rad_per_s_rthz * float(np.linalg.norm(self.g_n))
+            var += q_a ** 2 * dt_s ** 3 / 3.0 + q_g ** 2 * dt_s ** 5 / 20.0
+        return float(var)
 
     def _append_keyframe(self, index: int, t: float, count: int | None = None) -> None:
         self.kf_index.append(int(index))
@@ -295,10 +313,10 @@ class StreamingBuilder(GraphBuilder):
         self.initial.p_n_m = [np.asarray(p_n_m, float)] * (self.anchor + 1)
 
     # --- after the stream --------------------------------------------------------------------
-    def materialise(self, imu: ImuData, odometer: OdometerData) -> None:
+    def materialise(self, imu: ImuData, odometer: OdometerData, gnss=()) -> None:
         """Give the builder the whole (received) run, so that GraphBuilder's post-solve
         helpers (densification, residuals) work as in batch."""
-        self.run = Run(self.run.config, imu, odometer, ())
+        self.run = Run(self.run.config, imu, odometer, tuple(gnss))
         self.omega_hold_b, self.f_hold_b = hold_samples(imu.t_s, imu.omega_b_rad_per_s, imu.f_b_m_per_s2,
                                                         self.options.imu_samples, self.gyro_bias_hat)
         self.kf_index = np.asarray(self.kf_index)

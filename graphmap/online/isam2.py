@@ -56,6 +56,15 @@ _EPS_T = 1e-9
 MIN_CHORD_M = 2.0  # GNSS points closer than this (horizontally) do not fix the heading
 
 
+def _pipe_module():
+    """graphmap.graph.pipefactors (fg-batch's post-solve pipe factors), if this checkout has it."""
+    try:
+        from graphmap.graph import pipefactors
+    except ImportError:
+        return None
+    return pipefactors if hasattr(pipefactors, "pipe_factors") and hasattr(pipefactors, "wanted") else None
+
+
 def _merge(base: gtsam.Values, extra: gtsam.Values) -> gtsam.Values:
     """``base`` with the keys of ``extra`` it lacks."""
     out = gtsam.Values(base)
@@ -138,6 +147,7 @@ class OnlineSmoother:
         self._od_count: list[int] = []
         self._fixes: dict[str, tuple[float, np.ndarray, np.ndarray]] = {}  # name -> (t_target, p, sigma)
         self._pending: list[str] = []
+        self._fix_objects: dict[str, GnssFix] = {}
         self._in_graph: list[str] = []
         self._gnss_priors: list[GnssPrior] = []
         # solver state
@@ -196,6 +206,7 @@ class OnlineSmoother:
             t_target = 0.5 * sum(self.stationary_s[0])
         else:
             t_target = 0.5 * sum(self.stationary_s[-1]) if len(self.stationary_s) > 1 else float("inf")
+        self._fix_objects[fix.name] = fix
         self._fixes[fix.name] = (t_target, np.asarray(p, float), np.asarray(fix.sigma_enu_m, float))
         self._pending.append(fix.name)
         if self._isam is not None:
@@ -238,19 +249,24 @@ class OnlineSmoother:
         t_start = time.perf_counter()
         o = self.options
         notes = [f"iSAM2: {self._update_count} updates, {self.builder.n_keyframes} keyframes"]
-        if o.final_relinearisation:
-            # force_relinearize: every variable whose delta exceeds its threshold, whatever
-            # relinearize_skip; iterate until none does (the rest is the linear solve's)
-            up = gtsam.ISAM2UpdateParams()
-            up.force_relinearize = True
-            it, relin = 0, -1
-            while it < o.final_max_iterations and relin != 0:
-                relin = self._isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), up).getVariablesRelinearized()
-                it += 1
-            notes.append(f"final relinearisation: {it} iSAM2 update(s), {relin} variable(s) relinearised in the last"
-                         f"{'' if relin == 0 else ' (not converged)'}")
-        sol = self._isam.calculateBestEstimate()  # full back-substitution (no wildfire)
         b = self.builder
+        b.materialise(ImuData(np.asarray(self._t), np.asarray(self._omega), np.asarray(self._f)),
+                      OdometerData(np.asarray(self._od_t), np.asarray(self._od_count, np.int64)),
+                      tuple(self._fix_objects.values()))
+        b.gnss_priors = list(self._gnss_priors)
+        if o.final_relinearisation:
+            notes.append(self._relinearise_all("final relinearisation"))
+        pipe = _pipe_module()
+        if pipe is not None and pipe.wanted(self.graph_options):
+            # fg-batch's pipe factors (straight sections, joints, chainage control points),
+            # found on the solution as fg-batch finds them, enter as one more iSAM2 update
+            pf = pipe.pipe_factors(b, self._isam.calculateBestEstimate(), self.graph_options, CAL_KEY)
+            notes.extend(pf.notes)
+            if pf.graph.size():
+                self._isam_update(pf.graph, gtsam.Values())
+                notes.append(f"pipe factors ({pf.graph.size()}) added; "
+                             + self._relinearise_all("relinearisation"))
+        sol = self._isam.calculateBestEstimate()  # full back-substitution (no wildfire)
         K = b.n_keyframes
         R_kf = np.array([sol.atPose3(X(k)).rotation().matrix() for k in range(K)])
         p_kf = np.array([sol.atPose3(X(k)).translation() for k in range(K)])
@@ -267,9 +283,6 @@ class OnlineSmoother:
             m = position_marginals(graph, sol, [X(k) for k in range(K)], [CAL_KEY])
             sigma_kf = np.sqrt(np.maximum(np.diagonal(m.cov_p_n_m2, axis1=1, axis2=2), 0.0))
             cal_sigma = tuple(float(s) for s in np.sqrt(np.diag(m.cov_other[CAL_KEY])))
-        b.materialise(ImuData(np.asarray(self._t), np.asarray(self._omega), np.asarray(self._f)),
-                      OdometerData(np.asarray(self._od_t), np.asarray(self._od_count, np.int64)))
-        b.gnss_priors = list(self._gnss_priors)
         go = self.graph_options
         r = b.distance_residuals(sol)
         w = kernel_weight(go.odometer_kernel, go.odometer_kernel_threshold, r)
@@ -290,6 +303,28 @@ class OnlineSmoother:
             robust_weights=RobustWeights(t_mid, w), stationary_s=self.stationary_s, runtime_s=self._runtime_s,
             notes=tuple(notes))
         return self._final
+
+    def _relinearise_all(self, what: str) -> str:
+        """Gauss-Newton iterations over the whole graph through iSAM2: each rebuilds iSAM2 at
+        the current estimate (every factor relinearised there, robust weights included; one
+        batch elimination) until the keyframe positions move less than final_tolerance_m;
+        a note. (iSAM2's own force_relinearize only touches variables whose delta exceeds
+        its threshold, and leaves a nonlinear factor added last - fg-batch's pipe factors -
+        short of convergence: measured 1.7 cm.)"""
+        o = self.options
+        K = self.builder.n_keyframes
+        est = self._isam.calculateBestEstimate()
+        it, move = 0, float("inf")
+        while it < o.final_max_iterations and move > o.final_tolerance_m:
+            self._rebuild(self._live_factors(), est, self._factorization)
+            self._after_update()
+            new = self._isam.calculateBestEstimate()
+            move = max(float(np.linalg.norm(new.atPose3(X(k)).translation() - est.atPose3(X(k)).translation()))
+                       for k in range(K))
+            est = new
+            it += 1
+        return (f"{what}: {it} Gauss-Newton iteration(s) (iSAM2 rebuilt at the estimate), last step "
+                f"{1e3 * move:.3f} mm{'' if move <= o.final_tolerance_m else ' (not converged)'}")
 
     # --- the stream -----------------------------------------------------------------------------
     def _imu_dt(self) -> float:

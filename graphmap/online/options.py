@@ -63,10 +63,13 @@ class OnlineOptions:
     """Extra iSAM2 updates (without new factors) right after a GNSS fix enters, so the
     snap to the fix is relinearised at once (counted in that keyframe's update time)."""
     final_relinearisation: bool = True
-    """After the last keyframe, iterate iSAM2 updates with relinearisation forced (every
-    variable whose delta exceeds its threshold, whatever relinearize_skip) until none
-    does, at most final_max_iterations (off: the last incremental estimate)."""
+    """After the last keyframe, Gauss-Newton over the whole graph: iSAM2 rebuilt at its own
+    estimate (every factor relinearised, robust weights re-evaluated) until the keyframes
+    move less than final_tolerance_m (off: the last incremental estimate, which matches
+    fg-batch to ~1 mm without fg-batch's pipe factors, measured)."""
     final_max_iterations: int = 10
+    final_tolerance_m: float = 1e-4
+    """Largest keyframe position step [m] that ends the final iterations."""
     final_marginals: bool = True
     """Marginal position sigmas of every keyframe in the final estimate (as fg-batch)."""
 
@@ -116,7 +119,7 @@ class OnlineOptions:
         if self.factorization not in FACTORIZATIONS:
             raise ValueError(f"factorization: {self.factorization!r} is not one of {', '.join(FACTORIZATIONS)}")
         for name in ("relinearize_rot_rad", "relinearize_pos_m", "relinearize_vel_m_per_s", "relinearize_bias",
-                     "relinearize_other", "slip_gate_sigma", "reanchor_heading_deg", "attitude_prior_sigma_scale", "slip_gate_speed_sigma_m_per_s", "heading_sigma_deg", "weight_window_s"):
+                     "relinearize_other", "final_tolerance_m", "slip_gate_sigma", "reanchor_heading_deg", "attitude_prior_sigma_scale", "slip_gate_speed_sigma_m_per_s", "heading_sigma_deg", "weight_window_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive")
         for name in ("relinearize_skip", "final_max_iterations"):

@@ -1,0 +1,156 @@
+"""Pieces of the online estimator: options, the replay stream and its pacing, the
+vectorised interval preintegration against the batch's, the streaming builder's
+factors against the batch builder's, and the measurement-by-measurement API."""
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+from gtsam.symbol_shorthand import X
+
+from graphmap import alignment, graph, online
+from graphmap.errors import InputError
+from graphmap.factors.odometer import preintegrate_wheel
+from graphmap.graph.options import GraphOptions
+from graphmap.online import OnlineOptions, OnlineSmoother
+from graphmap.online.preint import preintegrate_interval
+from graphmap.online.stream import GnssEvent, ImuEvent, OdometerEvent, events, paced
+from graphmap.sim import load_sim_config, simulate
+
+CONFIG = Path(__file__).resolve().parents[2] / "configs" / "thesis_w_pipe.yaml"
+
+
+@pytest.fixture(scope="module")
+def run():
+    return simulate(dataclasses.replace(load_sim_config(CONFIG), return_pass=False), seed=2).forward
+
+
+# --- options ---------------------------------------------------------------------------
+def test_options_from_dict():
+    o = OnlineOptions.from_dict({"relinearize_skip": 2, "final_relinearisation": False, "heading": "given",
+                                 "initial_heading_deg": 45}, "cfg.yaml")
+    assert (o.relinearize_skip, o.final_relinearisation, o.heading, o.initial_heading_deg) == (2, False, "given", 45.0)
+    assert OnlineOptions.from_dict(None) == OnlineOptions()
+
+
+@pytest.mark.parametrize("d, words", [
+    ({"relinearise_skip": 1}, "unknown online option"),
+    ({"relinearize_skip": 1.5}, "integer"),
+    ({"final_relinearisation": "yes"}, "true or false"),
+    ({"heading": "north"}, "heading"),
+    ({"factorization": "LU"}, "factorization"),
+    ({"relinearize_rot_rad": 0.0}, "positive"),
+])
+def test_options_reject_bad_input(d, words):
+    with pytest.raises(InputError) as exc:
+        OnlineOptions.from_dict(d, "cfg.yaml")
+    assert words in str(exc.value) and "cfg.yaml" in str(exc.value)
+
+
+# --- the stream -----------------------------------------------------------------------------
+def test_stream_is_time_ordered_and_releases_the_exit_fix_at_the_exit(run):
+    windows = alignment.stationary_windows(run)
+    evs = list(events(run, windows))
+    t = np.array([e.t_s for e in evs])
+    assert np.all(np.diff(t) >= 0)
+    assert sum(isinstance(e, ImuEvent) for e in evs) == len(run.imu.t_s)
+    assert sum(isinstance(e, OdometerEvent) for e in evs) == len(run.odometer.t_s)
+    fixes = {e.fix.name: e.t_s for e in evs if isinstance(e, GnssEvent)}
+    assert fixes["entry"] == pytest.approx(0.5 * sum(windows[0]))
+    assert fixes["exit"] == pytest.approx(0.5 * sum(windows[-1]))
+    assert fixes["exit"] > windows[-1][0]  # only once the probe has arrived
+
+
+def test_paced_waits_for_the_event_times():
+    now = [100.0]
+    slept = []
+
+    def sleep(dt):
+        slept.append(dt)
+        now[0] += dt
+
+    evs = [OdometerEvent(t, 0) for t in (5.0, 5.5, 7.0)]
+    out = list(paced(evs, True, clock=lambda: now[0], sleep=sleep))
+    assert out == evs
+    assert slept == pytest.approx([0.5, 1.5])
+    assert list(paced(evs, False, clock=lambda: 1 / 0, sleep=lambda dt: 1 / 0)) == evs
+
+
+# --- preintegration -----------------------------------------------------------------------------
+def test_interval_preintegration_equals_the_batch_one():
+    rng = np.random.default_rng(3)
+    n = 100
+    om = rng.normal(0, 0.3, (n, 3))
+    f = rng.normal(0, 1.0, (n, 3)) + [0.0, 0.0, -9.8]
+    dt = 0.01 + rng.uniform(0, 1e-3, n)
+    lever, ba = np.array([0.25, 0.05, 0.03]), np.array([1e-3, -2e-3, 5e-4])
+    ref = preintegrate_wheel(om[None], f[None], dt[None], lever, ba[None])[0][0]
+    got = preintegrate_interval(om, f, dt, lever, ba)
+    assert got.dt_s == pytest.approx(ref.dt_s, abs=1e-14)
+    for name in ("A", "B", "c", "c_H_ba", "lever_term", "dR_end", "accel_bias_hat_m_per_s2"):
+        np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=0, atol=1e-12, err_msg=name)
+
+
+# --- the streaming builder is the batch builder -------------------------------------------------
+@pytest.mark.parametrize("gravity_correction, sigmas", [(False, 1e-3), (True, 2e-2)])
+def test_streaming_builder_factors_equal_the_batch_builders(run, gravity_correction, sigmas):
+    """Same keyframes, same factor errors at the online solution (GNSS priors aside: online
+    they enter as their fixes arrive), keyframe by keyframe. With the gravity correction
+    the anomaly is evaluated along different tracks (online: the live estimate; batch:
+    its dead reckoning bent to the exit, ~1 m apart), which moves an IMU factor's
+    velocity increment by ~2e-6 m/s. Compared as whitened residuals: error = r^2 / 2, so
+    |d error| <= sigmas x |r| bounds the residual difference by ``sigmas`` of a sigma."""
+    go = GraphOptions(gravity_correction=gravity_correction)
+    sm = online.smoother_for(run, graph_options=go)
+    online.run_stream(run, sm)
+    ref = graph.make_builder(run, go)
+    ref.gnss_priors = []
+    b = sm.builder
+    b.gnss_priors = []
+    assert b.n_keyframes == ref.n_keyframes
+    np.testing.assert_array_equal(b.t_kf_s, ref.t_kf_s)
+    assert b.anchor == ref.anchor
+    sol = sm._isam.calculateBestEstimate()
+    for k in range(ref.n_keyframes):
+        g_ref, g_on = ref.keyframe_factors(k), b.keyframe_factors(k)
+        assert g_ref.size() == g_on.size()
+        for i in range(g_ref.size()):
+            e_ref = g_ref.at(i).error(sol)
+            tol = sigmas * np.sqrt(2.0 * e_ref) + 1e-6
+            assert abs(g_on.at(i).error(sol) - e_ref) <= tol, (k, i)
+
+
+# --- the measurement-by-measurement API ----------------------------------------------------------
+def test_smoother_fed_by_hand(run):
+    """Nothing before the first still period ends; then one live estimate per keyframe;
+    an exit fix that arrives late (after its keyframe) still enters, at that keyframe."""
+    frame = alignment.run_frame(run)
+    windows = alignment.stationary_windows(run)
+    sm = OnlineSmoother(run.config, frame, windows)
+    imu, od = run.imu, run.odometer
+    j = 0
+    seen = []
+    sm.add_gnss(run.fix("entry"), t_s=0.0)
+    for i in range(len(imu.t_s)):
+        while j < len(od.t_s) and od.t_s[j] <= imu.t_s[i]:
+            live = sm.add_odometer(od.t_s[j], od.count[j])
+            seen += [live] if live else []
+            j += 1
+        live = sm.add_imu(imu.t_s[i], imu.omega_b_rad_per_s[i], imu.f_b_m_per_s2[i])
+        seen += [live] if live else []
+        if imu.t_s[i] < windows[0][1] - 0.5:
+            assert sm.current() is None
+    sm.add_gnss(run.fix("exit"), t_s=float(imu.t_s[-1]))  # late: after the last keyframe
+    sm.finish()
+    assert seen[0].t_s == pytest.approx(windows[0][1])
+    assert np.all(np.diff([x.keyframe for x in seen]) == 1)
+    assert sm.current().gnss == ("entry", "exit")
+    est = sm.final_estimate()
+    k_exit = sm._gnss_priors[-1].keyframe
+    assert sm.builder.t_kf_s[k_exit] == pytest.approx(0.5 * sum(windows[-1]), abs=0.51)
+    p_exit = frame.geodetic_to_enu(run.fix("exit").lat_deg, run.fix("exit").lon_deg, run.fix("exit").h_m)
+    pose = sm._isam.calculateEstimatePose3(X(k_exit))
+    p_est = pose.translation() + pose.rotation().matrix() @ np.asarray(run.config.gnss.lever_arm_b_m)
+    assert np.linalg.norm(p_est - p_exit) < 0.05
+    assert est.t_s[-1] == pytest.approx(imu.t_s[-1])
