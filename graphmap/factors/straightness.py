@@ -21,6 +21,26 @@ such a point (a collinearity constraint over the section's full length); in the
 two-way graph a keyframe of one pass is a point on the chord between the two
 keyframes of the other pass that bracket it.
 
+Axis along the line (straight sections)
+---------------------------------------
+The probe's axis of travel, the odometer axis ``a_b(cal) = R_bo(mount_pitch,
+mount_heading) e_x`` (body frame), resolved in ``n`` at keyframe k, is the
+direction of the section's line::
+
+    e = E^T (R_k a_b - u)                                   (2,)
+    e_H_rot_k = -E^T R_k [a_b]x        e_H_cal = E^T R_k [0, da/dpitch, da/dheading]
+    e_H_pa = E^T P / L,  e_H_pc = -E^T P / L                 (u = (p_c - p_a) / L)
+
+    a_b = [cos h cos p, sin h cos p, -sin p]
+    da/dp = [-cos h sin p, -sin h sin p, -cos p],  da/dh = [-sin h cos p, cos h cos p, 0]
+
+Roll about the axis leaves ``R a_b`` unchanged: the factor sees the heading and
+pitch of the axis only. It ties the track (positions) to the attitude (gyro)
+along every straight, which the non-holonomic factor does only loosely (0.01 m/s
+sideways is 2 deg at 0.3 m/s), so the bends' gyro-measured angles fix the
+sections' relative directions; with the roll changing between sections it also
+observes the mount angles.
+
 Arc length (joints as chainage checkpoints)
 -------------------------------------------
 Positions ``p_0 .. p_n`` of consecutive keyframes; the residual is the length of
@@ -103,6 +123,56 @@ def point_on_line_factor(key_a: int, key_c: int, key_b: int, basis_n: np.ndarray
         H[0] = _pose_H(xa.rotation().matrix(), H_a)
         H[1] = _pose_H(xc.rotation().matrix(), H_c)
         H[2] = _pose_H(xb.rotation().matrix(), H_b)
+        return e
+
+    return gtsam.CustomFactor(noise, keys, error)
+
+
+def odometer_axis_b(cal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """a_b = R_bo e_x for cal = [k, mount_pitch, mount_heading], and a_b_H_cal (3x3)."""
+    p, h = float(cal[1]), float(cal[2])
+    cp, sp, ch, sh = np.cos(p), np.sin(p), np.cos(h), np.sin(h)
+    a = np.array([ch * cp, sh * cp, -sp])
+    H = np.column_stack([np.zeros(3), [-ch * sp, -sh * sp, -cp], [-sh * cp, ch * cp, 0.0]])
+    return a, H
+
+
+def axis_on_line_error_and_jacobians(p_a_n_m: np.ndarray, p_c_n_m: np.ndarray, R_k: np.ndarray,
+                                     cal: np.ndarray, basis_n: np.ndarray):
+    """e (2,) and its Jacobians: w.r.t. p_a, p_c (2x3), the rotation of pose k (2x3), cal (2x3)."""
+    w = p_c_n_m - p_a_n_m
+    L = max(float(np.linalg.norm(w)), _MIN_LENGTH_M)
+    u = w / L
+    a, a_H_cal = odometer_axis_b(cal)
+    Et = basis_n.T
+    e = Et @ (R_k @ a - u)
+    e_H_w = -Et @ (np.eye(3) - np.outer(u, u)) / L
+    ax = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    return e, -e_H_w, e_H_w, -Et @ R_k @ ax, Et @ R_k @ a_H_cal
+
+
+def axis_on_line_factor(key_a: int, key_c: int, key_k: int, cal_key: int, basis_n: np.ndarray,
+                        noise: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
+    """CustomFactor: at pose ``key_k`` the odometer axis (mount angles from ``cal_key``,
+    Vector3 [k, mount_pitch, mount_heading]) points along the line from pose ``key_a``'s
+    position to ``key_c``'s (2 rows in ``basis_n``). ``key_k`` may be ``key_a`` or ``key_c``."""
+    E = np.asarray(basis_n, float)
+    keys = list(dict.fromkeys([key_a, key_c, key_k, cal_key]))
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H):
+        xa, xc, xk = values.atPose3(key_a), values.atPose3(key_c), values.atPose3(key_k)
+        cal = values.atVector(cal_key)
+        Rk = xk.rotation().matrix()
+        e, H_pa, H_pc, H_rk, H_cal = axis_on_line_error_and_jacobians(xa.translation(), xc.translation(), Rk,
+                                                                      cal, E)
+        if H is not None:
+            J = {k: np.zeros((2, 6)) for k in (key_a, key_c, key_k)}
+            J[key_a][:, 3:] += H_pa @ xa.rotation().matrix()
+            J[key_c][:, 3:] += H_pc @ xc.rotation().matrix()
+            J[key_k][:, :3] += H_rk
+            for i, k in enumerate(keys[:-1]):
+                H[i] = J[k]
+            H[len(keys) - 1] = H_cal
         return e
 
     return gtsam.CustomFactor(noise, keys, error)

@@ -20,6 +20,7 @@ from gtsam.symbol_shorthand import B, Q, V, X
 
 from graphmap import alignment as _alignment
 from graphmap.graph.builder import CAL_KEY, GraphBuilder, kernel_weight
+from graphmap.graph import pipefactors as _pipe
 from graphmap.graph.densify import densify
 from graphmap.graph.options import GraphOptions
 from graphmap.results import OdometerCalibration, RobustWeights, TrajectoryEstimate
@@ -33,21 +34,24 @@ log = logging.getLogger(__name__)
 METHOD = "fg-batch"
 
 
-def make_builder(run: Run, options: GraphOptions | None = None) -> GraphBuilder:
+def make_builder(run: Run, options: GraphOptions | None = None, frame=None, key_offset: int = 0) -> GraphBuilder:
     """The graph builder of a run: frame, still windows, alignment and GNSS points from
-    ``graphmap.alignment``."""
+    ``graphmap.alignment``. ``frame`` (default: the run's own) and ``key_offset`` let a
+    second pass join the first's graph (``graphmap.graph.twoway``)."""
     options = options or GraphOptions()
-    frame = _alignment.run_frame(run)
+    frame = frame if frame is not None else _alignment.run_frame(run)
     windows = _alignment.stationary_windows(run)
     al = _alignment.coarse_alignment(run, frame)
     points = []
     for fix in run.gnss:
         if fix.t_s is None and fix.name not in ("entry", "exit"):
+            if fix.chainage_m is not None:
+                continue  # a control point by chainage: added with the pipe factors (graph.pipefactors)
             log.warning("GNSS fix %r has neither a time nor is it entry/exit: not used", fix.name)
             continue
         p, s = _alignment.gnss_point_n(run, frame, fix.name)
         points.append((fix.name, fix.t_s, p, s))
-    return GraphBuilder(run, options, frame, al, windows, points)
+    return GraphBuilder(run, options, frame, al, windows, points, key_offset=key_offset)
 
 
 def estimate(run: Run, options: GraphOptions | None = None) -> TrajectoryEstimate:
@@ -74,6 +78,9 @@ def estimate(run: Run, options: GraphOptions | None = None) -> TrajectoryEstimat
     notes.append(f"final ({final.kernel}, quantisation {final.quantisation}): {res.iterations} LM iterations, "
                  f"error {res.initial_error:.4g} -> {res.final_error:.4g}{'' if res.converged else ' (not converged)'}")
     sol = res.values
+    if _pipe.wanted(o):  # straight sections, joints, chainage control points (a second solve)
+        graph, sol, pipe_notes, _ = _pipe.refine(builder, graph, sol, o, CAL_KEY)
+        notes.extend(pipe_notes)
     K = builder.n_keyframes
     R_kf = np.array([sol.atPose3(X(k)).rotation().matrix() for k in range(K)])
     p_kf = np.array([sol.atPose3(X(k)).translation() for k in range(K)])

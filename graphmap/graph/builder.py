@@ -24,6 +24,7 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import B, C, Q, V, X
 
+from graphmap.factors import control_point as cp_factors
 from graphmap.factors import gnss as gnss_factors
 from graphmap.factors import odometer as odo
 from graphmap.factors import zero_velocity as zv
@@ -81,6 +82,7 @@ class GnssPrior:
     keyframe: int
     p_n_m: np.ndarray
     sigma_enu_m: np.ndarray
+    t_s: float | None = None  # a fix taken while moving: at t_s, IMU-interpolated from ``keyframe`` (before it)
 
 
 def hold_samples(t_s: np.ndarray, omega_b: np.ndarray, f_b: np.ndarray, convention: str,
@@ -140,11 +142,14 @@ class GraphBuilder:
     values) and produces its factors keyframe by keyframe."""
 
     def __init__(self, run: Run, options: GraphOptions, frame: LocalFrame, alignment, stationary_s,
-                 gnss_points: list[tuple[str, float | None, np.ndarray, np.ndarray]]):
+                 gnss_points: list[tuple[str, float | None, np.ndarray, np.ndarray]], key_offset: int = 0):
         """``alignment``: ``graphmap.alignment.Alignment`` (t_s, R_nb, gyro_bias_b_rad_per_s,
         level_sigma_rad, heading_sigma_rad). ``gnss_points``: (name, t_s or None,
-        p_n_m of the GNSS point, sigma_enu_m) for each fix."""
+        p_n_m of the GNSS point, sigma_enu_m) for each fix. ``key_offset``: added to the
+        index of every keyframe variable (X, V, B, Q), so that two passes can share one
+        graph (``graphmap.graph.twoway``); the calibration key C(0) is not offset."""
         self.run = run
+        self.key_offset = int(key_offset)
         self.options = o = options
         self.frame = frame
         cfg = run.config
@@ -204,7 +209,8 @@ class GraphBuilder:
         self.nhc_sigma_m = np.maximum(o.nonholonomic_sigma_m_per_s * dts, 1e-6)
 
         # --- GNSS priors ------------------------------------------------------------------
-        self.gnss_priors = [self._assign_fix(*g) for g in gnss_points]
+        self.gnss_priors = [self._assign_fix(*g) for g in gnss_points
+                            if o.control_points or g[0] in ("entry", "exit")]
         by_name = {g.name: g for g in self.gnss_priors}
 
         # --- initial values -------------------------------------------------------------------
@@ -286,6 +292,10 @@ class GraphBuilder:
     def _assign_fix(self, name, t_s, p_n_m, sigma_enu_m) -> GnssPrior:
         if t_s is not None:
             k = int(np.argmin(np.abs(self.t_kf_s - t_s)))
+            if self.still_window[k] < 0 and abs(self.t_kf_s[k] - t_s) > 1e-6:
+                # passed while moving: tie it to the instant (graphmap.factors.control_point)
+                k = int(np.clip(np.searchsorted(self.t_kf_s, t_s, side="right") - 1, 0, self.n_keyframes - 1))
+                return GnssPrior(name, k, np.asarray(p_n_m, float), np.asarray(sigma_enu_m, float), float(t_s))
         else:
             w = self.stationary_s
             if name == "entry":
@@ -326,6 +336,13 @@ class GraphBuilder:
         return pims
 
     # --- factors and values ----------------------------------------------------------------
+    def keys(self):
+        """The key functions (X, V, B, Q) of this builder's keyframes (``key_offset`` added)."""
+        if not self.key_offset:
+            return X, V, B, Q
+        off = self.key_offset
+        return (lambda k: X(k + off)), (lambda k: V(k + off)), (lambda k: B(k + off)), (lambda k: Q(k + off))
+
     def final_stage(self) -> OdometerStage:
         o = self.options
         return OdometerStage(o.odometer_kernel, o.odometer_kernel_threshold, o.odometer_quantisation)
@@ -348,6 +365,7 @@ class GraphBuilder:
 
     def keyframe_factors(self, k: int, stage: OdometerStage | None = None) -> gtsam.NonlinearFactorGraph:
         """Factors that keyframe k adds: those of the interval k-1 -> k and keyframe k's own."""
+        X, V, B, Q = self.keys()
         o = self.options
         st = stage or self.final_stage()
         q_states = st.quantisation == "state"
@@ -382,13 +400,20 @@ class GraphBuilder:
             g.add(zv.zero_velocity_factor(V(k), o.zero_velocity_sigma_m_per_s))
         lever = self.run.config.gnss.lever_arm_b_m
         for fix in self.gnss_priors:
-            if fix.keyframe == k:
+            if fix.keyframe == k and fix.t_s is None:
                 g.add(gnss_factors.gnss_factor(X(k), fix.p_n_m, lever, fix.sigma_enu_m))
+            elif fix.keyframe == k:
+                delta = cp_factors.imu_delta_between(self.run.imu.t_s, self.omega_hold_b, self.f_hold_b,
+                                                     self.gyro_bias_hat, self.accel_bias_hat,
+                                                     int(self.kf_index[k]), fix.t_s)
+                g.add(cp_factors.control_point_factor(X(k), V(k), delta, self.g_n, lever, fix.p_n_m,
+                                                      gtsam.noiseModel.Diagonal.Sigmas(fix.sigma_enu_m)))
         return g
 
     def _attitude_prior(self, k: int):
         """Weak prior on the aligned attitude: level and heading sigmas are about n's axes;
         the Pose3 tangent is body-frame, so the covariance is R^T diag(...) R."""
+        X, _, _, _ = self.keys()
         a = self._alignment
         s = self.options.attitude_prior_sigma_scale
         R = self.initial.R_nb[k]
@@ -401,6 +426,7 @@ class GraphBuilder:
 
     def keyframe_values(self, k: int, stage: OdometerStage | None = None) -> gtsam.Values:
         """Initial values of the variables keyframe k introduces."""
+        X, V, B, Q = self.keys()
         ig = self.initial
         vals = gtsam.Values()
         vals.insert(X(k), gtsam.Pose3(gtsam.Rot3(ig.R_nb[k]), ig.p_n_m[k]))
@@ -436,6 +462,7 @@ class GraphBuilder:
     # --- after the solve ----------------------------------------------------------------------
     def distance_residuals(self, values: gtsam.Values, stage: OdometerStage | None = None) -> np.ndarray:
         """Whitened residual of each distance-increment factor at ``values``."""
+        X, V, B, Q = self.keys()
         st = stage or self.final_stage()
         cal = values.atVector(CAL_KEY)
         r = np.empty(self.n_keyframes - 1)

@@ -133,6 +133,10 @@ class GraphOptions:
     straight_sigma_m: float = 0.005
     """1-sigma of a keyframe's offset from its section's line (pipe straightness and
     the probe's play in the pipe)."""
+    straight_direction_sigma_rad: float = 0.05 * DEG
+    """1-sigma of the angle between the probe's axis of travel (the odometer axis, with
+    the mount angles estimated) and its section's line, at every keyframe of the
+    section; <= 0: no axis factors (the line factors only)."""
     straight_kernel: str = "tukey"
     """Robust kernel of the straight-section factors (Block reweighting: a point far
     off the line, e.g. a section wrongly laid over a bend, is rejected as a whole)."""
@@ -159,6 +163,17 @@ class GraphOptions:
     at t (interpolated from the keyframe before with the IMU); with only a chainage,
     at the instant the first solution passed that chainage (added with the pipe
     factors). False: entry and exit only."""
+
+    # --- two passes (graphmap.graph.twoway.estimate_two_way) ------------------------------
+    two_way_sigma_m: float = 0.005
+    """1-sigma of a keyframe's distance from the other pass's track at the same chainage
+    (across the pipe only; Tukey, Block reweighting)."""
+    two_way_gate_m: float = 0.3
+    """Associations farther than this from the other track (single-pass solutions) are
+    not made."""
+    two_way_max_turn_rad: float = 2.0 * DEG
+    """... nor where the other track turns by more than this between its chords (bends:
+    a 0.3 m chord there is not the pipe)."""
 
     # --- uncertainty and solver ---------------------------------------------------------
     marginals: bool = True

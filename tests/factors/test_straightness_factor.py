@@ -13,7 +13,11 @@ from graphmap.factors.straightness import (
     point_on_line_error,
     point_on_line_error_and_jacobians,
     point_on_line_factor,
+    axis_on_line_error_and_jacobians,
+    axis_on_line_factor,
+    odometer_axis_b,
 )
+from graphmap.geodesy import R_bo_from_mount
 
 
 def _numerical_pose_jacobian(factor, values, key, eps=1e-6):
@@ -93,6 +97,63 @@ def test_point_on_line_factor_pose_jacobians(seed):
     for j, key in enumerate((0, 1, 2)):
         np.testing.assert_allclose(A[:, 6 * j:6 * j + 6] * sigma, _numerical_pose_jacobian(f, values, key),
                                    atol=1e-7)
+
+
+def test_odometer_axis_matches_geodesy_and_its_jacobian():
+    cal = np.array([0.013, 0.004, -0.009])
+    a, H = odometer_axis_b(cal)
+    np.testing.assert_allclose(a, R_bo_from_mount(cal[1], cal[2]) @ np.array([1.0, 0.0, 0.0]), atol=1e-15)
+    eps = 1e-7
+    num = np.column_stack([(odometer_axis_b(cal + eps * np.eye(3)[i])[0] - odometer_axis_b(cal - eps * np.eye(3)[i])[0])
+                           / (2 * eps) for i in range(3)])
+    np.testing.assert_allclose(H, num, atol=1e-9)
+
+
+def test_axis_on_line_closed_form():
+    cal = np.array([0.0, 0.0, 0.0])
+    p_a, p_c = np.zeros(3), np.array([3.0, 4.0, 0.0])
+    u = (p_c - p_a) / 5.0
+    E = perpendicular_basis(u)
+    # body x along u, any roll about it: zero
+    yaw = np.arctan2(u[1], u[0])
+    for roll in (0.0, 0.4, -1.2):
+        R = exp_so3(np.array([0.0, 0.0, yaw])) @ exp_so3(np.array([roll, 0.0, 0.0]))
+        e, *_ = axis_on_line_error_and_jacobians(p_a, p_c, R, cal, E)
+        np.testing.assert_allclose(e, 0.0, atol=1e-14)
+    # a 0.01 rad mount heading: the axis leaves the line sideways by 0.01 (horizontal row)
+    R = exp_so3(np.array([0.0, 0.0, yaw]))
+    e, *_ = axis_on_line_error_and_jacobians(p_a, p_c, R, np.array([0.0, 0.0, 0.01]), E)
+    assert np.hypot(*e) == pytest.approx(0.01, rel=1e-4)
+    assert abs(e[1]) < 1e-12  # E's first column is horizontal, the second has no horizontal part here
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_axis_on_line_factor_jacobians(seed):
+    rng = np.random.default_rng(20 + seed)
+    p_a, p_c, p_k = rng.standard_normal(3), 5 * rng.standard_normal(3), rng.standard_normal(3)
+    values = _random_poses(rng, [p_a, p_c, p_k])
+    cal = np.array([0.01, 0.02, -0.03])
+    values.insert(9, cal)
+    E = perpendicular_basis(p_c - p_a)
+    sigma = 1e-3
+    for keys in ((0, 1, 2), (0, 1, 0), (0, 1, 1)):  # a separate point, and the line's own ends
+        f = axis_on_line_factor(*keys, 9, E, gtsam.noiseModel.Isotropic.Sigma(2, sigma))
+        Rk = values.atPose3(keys[2]).rotation().matrix()
+        e, *_ = axis_on_line_error_and_jacobians(p_a, p_c, Rk, cal, E)
+        np.testing.assert_allclose(f.unwhitenedError(values), e, atol=1e-14)
+        A, _ = f.linearize(values).jacobian()
+        fkeys = list(f.keys())
+        for j, key in enumerate(fkeys[:-1]):
+            np.testing.assert_allclose(A[:, 6 * j:6 * j + 6] * sigma, _numerical_pose_jacobian(f, values, key),
+                                       atol=1e-7)
+        eps = 1e-7
+        num = []
+        for i in range(3):
+            vp, vm = gtsam.Values(values), gtsam.Values(values)
+            vp.update(9, cal + eps * np.eye(3)[i])
+            vm.update(9, cal - eps * np.eye(3)[i])
+            num.append((f.unwhitenedError(vp) - f.unwhitenedError(vm)) / (2 * eps))
+        np.testing.assert_allclose(A[:, -3:] * sigma, np.column_stack(num), atol=1e-7)
 
 
 def test_arc_length_closed_form_and_jacobians():

@@ -1,0 +1,268 @@
+"""What the pipe adds to one pass's graph: straight sections, joints as chainage
+checkpoints, control points given by chainage.
+
+Two-pass scheme (the one chosen): the staged batch solve (``graphmap.graph.estimate``)
+gives a first estimate; sections and bends are detected on its densified track
+(``graphmap.graph.sections``), and the factors below are added to the final graph,
+which is re-solved from that estimate. Detection needs a trajectory: a raw IMU +
+odometer dead reckoning drifts too much in heading to tell a 0.3 deg/m curve from a
+straight, a smoothed estimate does not.
+
+Factors (``graphmap.factors.straightness``):
+
+- straight section: the first and last keyframes of the section define its line;
+  every keyframe between them (>= 0.1 m from either end in chainage) gets a
+  point-on-line factor (2 rows, ``GraphOptions.straight_sigma_m``, robust
+  ``straight_kernel``: Block reweighting, the whole offset is judged at once, so a
+  section laid over a bend by mistake has its far-off points rejected);
+- and every keyframe of the section, its ends included, an axis-on-line factor: the
+  probe's axis of travel (the odometer axis, mount angles from the calibration
+  state) points along the line (``straight_direction_sigma_rad``). This ties the
+  track to the gyro-integrated attitude; the line alone does not (measured: a
+  section's track pitched 0.8 deg off its well-estimated attitude);
+- joint checkpoint: the polyline through the keyframes from the one nearest the
+  first joint to the one nearest the second is ``n x pipe_section_m`` plus the
+  (estimated, sub-keyframe) chainage offsets of those keyframes from the joints
+  (``joint_sigma_m``, robust);
+- chainage control point: the fix is tied to the instant the estimate passed its
+  chainage (``graphmap.factors.control_point``), keyframe-interpolated.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import B, V, X
+
+from graphmap.factors.control_point import control_point_factor, imu_delta_between
+from graphmap.factors.straightness import (arc_length_factor, axis_on_line_factor, perpendicular_basis,
+                                          point_on_line_factor)
+from graphmap.geodesy import R_bo_from_mount
+from graphmap.graph.densify import densify
+from graphmap.graph.sections import (JointCheckpoint, SectionDetection, SectionSettings, StraightSection,
+                                     detect_sections, joint_checkpoints)
+
+log = logging.getLogger(__name__)
+
+_MIN_GAP_M = 0.1
+_KERNELS = {"huber": gtsam.noiseModel.mEstimator.Huber, "tukey": gtsam.noiseModel.mEstimator.Tukey,
+            "cauchy": gtsam.noiseModel.mEstimator.Cauchy}
+
+
+def block_robust(kernel: str, threshold: float, base: gtsam.noiseModel.Base) -> gtsam.noiseModel.Base:
+    """``base`` under an M-estimator with Block reweighting (one weight per factor)."""
+    if kernel == "none":
+        return base
+    return gtsam.noiseModel.Robust.Create(_KERNELS[kernel].Create(threshold), base)
+
+
+def keys_of(builder):
+    """Key functions (X, V, B) of a builder's keyframes (its ``key_offset``, default 0)."""
+    off = int(getattr(builder, "key_offset", 0))
+    return (lambda k: X(k + off)), (lambda k: V(k + off)), (lambda k: B(k + off))
+
+
+@dataclass(frozen=True)
+class PassTrack:
+    """A solved pass: keyframe states and the densified track with chainage."""
+
+    t_kf_s: np.ndarray
+    p_kf_n_m: np.ndarray
+    R_kf_nb: np.ndarray
+    s_kf_m: np.ndarray  # chainage of each keyframe along the densified track
+    t_s: np.ndarray
+    p_n_m: np.ndarray
+    R_nb: np.ndarray
+    s_m: np.ndarray
+    axis_b: np.ndarray  # probe's axis of travel in the body frame (odometer axis)
+
+
+def pass_track(builder, values: gtsam.Values, cal_key: int, step_s: float = 0.1) -> PassTrack:
+    """Densify a solution of ``builder``'s pass every ``step_s`` (and at every keyframe)."""
+    Xk, Vk, Bk = keys_of(builder)
+    K = builder.n_keyframes
+    poses = [values.atPose3(Xk(k)) for k in range(K)]
+    R_kf = np.array([x.rotation().matrix() for x in poses])
+    p_kf = np.array([x.translation() for x in poses])
+    v_kf = np.array([values.atVector(Vk(k)) for k in range(K)])
+    biases = [values.atConstantBias(Bk(k)) for k in range(K)]
+    ba = np.array([b.accelerometer() for b in biases])
+    bg = np.array([b.gyroscope() for b in biases])
+    dt = float(np.median(np.diff(builder.run.imu.t_s)))
+    t, p, _, R, _ = densify(builder, R_kf, p_kf, v_kf, ba, bg, None, max(1, int(round(step_s / dt))))
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    cal = values.atVector(cal_key)
+    axis = R_bo_from_mount(float(cal[1]), float(cal[2])) @ np.array([1.0, 0.0, 0.0])
+    return PassTrack(builder.t_kf_s, p_kf, R_kf, np.interp(builder.t_kf_s, t, s), t, p, R, s, axis)
+
+
+def section_settings(o) -> SectionSettings:
+    return SectionSettings(straight_max_curvature_rad_per_m=o.section_max_curvature_rad_per_m,
+                           min_length_m=o.section_min_length_m, max_turn_rad=o.section_max_turn_rad,
+                           bend_min_angle_rad=o.joint_min_bend_rad)
+
+
+@dataclass(frozen=True)
+class SectionUse:
+    section: StraightSection
+    first: int  # keyframe defining the line's start
+    last: int  # ... and its end
+    points: tuple[int, ...]  # keyframes constrained onto the line
+
+
+@dataclass(frozen=True)
+class JointUse:
+    checkpoint: JointCheckpoint
+    first: int
+    last: int
+    length_m: float  # the polyline length the factor asks for
+
+
+@dataclass(frozen=True)
+class PipeFactors:
+    graph: gtsam.NonlinearFactorGraph
+    detection: SectionDetection | None
+    sections: tuple[SectionUse, ...]
+    joints: tuple[JointUse, ...]
+    control_points: tuple[tuple[str, float, float], ...]  # (name, chainage, time)
+    notes: tuple[str, ...]
+
+
+def section_keyframes(section: StraightSection, s_kf_m: np.ndarray) -> SectionUse | None:
+    """The keyframes of a section: its line's ends (the first and last keyframe inside
+    it) and the keyframes between them, at least 0.1 m of chainage from either end."""
+    inside = np.flatnonzero((s_kf_m >= section.s_start_m) & (s_kf_m <= section.s_end_m))
+    if len(inside) < 3:
+        return None
+    a = int(inside[0])
+    # at a still start many keyframes share chainage 0: the line starts at the last of them
+    same = inside[s_kf_m[inside] - s_kf_m[a] < 1e-4]
+    a = int(same[-1])
+    c = int(inside[-1])
+    pts = tuple(int(k) for k in inside if a < k < c and s_kf_m[k] - s_kf_m[a] >= _MIN_GAP_M
+                and s_kf_m[c] - s_kf_m[k] >= _MIN_GAP_M)
+    if not pts:
+        return None
+    return SectionUse(section, a, c, pts)
+
+
+def pipe_factors(builder, values: gtsam.Values, options, cal_key: int,
+                 track: PassTrack | None = None) -> PipeFactors:
+    """The pipe factors of one pass from a solution of its graph (see the module doc)."""
+    o = options
+    Xk, Vk, _ = keys_of(builder)
+    tr = track or pass_track(builder, values, cal_key)
+    g = gtsam.NonlinearFactorGraph()
+    notes = []
+    detection = None
+    sections: list[SectionUse] = []
+    joints: list[JointUse] = []
+    if o.straight_sections or o.joints:
+        detection = detect_sections(tr.t_s, tr.p_n_m, tr.R_nb, section_settings(o), tr.axis_b)
+    if o.straight_sections and detection is not None:
+        noise = block_robust(o.straight_kernel, o.straight_kernel_threshold,
+                             gtsam.noiseModel.Isotropic.Sigma(2, o.straight_sigma_m))
+        dir_noise = None
+        if o.straight_direction_sigma_rad > 0:
+            dir_noise = block_robust(o.straight_kernel, o.straight_kernel_threshold,
+                                     gtsam.noiseModel.Isotropic.Sigma(2, o.straight_direction_sigma_rad))
+        for sec in detection.sections:
+            use = section_keyframes(sec, tr.s_kf_m)
+            if use is None:
+                continue
+            E = perpendicular_basis(sec.direction_n)
+            for k in use.points:
+                g.add(point_on_line_factor(Xk(use.first), Xk(use.last), Xk(k), E, noise))
+            if dir_noise is not None:
+                for k in (use.first,) + use.points + (use.last,):
+                    g.add(axis_on_line_factor(Xk(use.first), Xk(use.last), Xk(k), cal_key, E, dir_noise))
+            sections.append(use)
+        if sections:
+            notes.append("straight sections (chainage, m): " + ", ".join(
+                f"{u.section.s_start_m:.1f}-{u.section.s_end_m:.1f} ({len(u.points)} pts)" for u in sections))
+        else:
+            notes.append("straight sections: none detected")
+        if detection.rejected:
+            notes.append(f"{len(detection.rejected)} low-curvature stretch(es) not taken as straight "
+                         f"(too short or turning)")
+    pipe_len = builder.run.config.pipe_section_m
+    if o.joints and detection is not None and pipe_len:
+        cps = joint_checkpoints(detection.bends, pipe_len, section_settings(o))
+        noise = block_robust(o.joint_kernel, o.joint_kernel_threshold,
+                             gtsam.noiseModel.Isotropic.Sigma(1, o.joint_sigma_m))
+        for cp in cps:
+            a = int(np.argmin(np.abs(tr.t_kf_s - cp.first.t_s)))
+            b = int(np.argmin(np.abs(tr.t_kf_s - cp.second.t_s)))
+            if b - a < 2:
+                continue
+            length = cp.length_m + (tr.s_kf_m[b] - cp.second.s_m) - (tr.s_kf_m[a] - cp.first.s_m)
+            g.add(arc_length_factor([Xk(k) for k in range(a, b + 1)], float(length), noise))
+            joints.append(JointUse(cp, a, b, float(length)))
+        if joints:
+            notes.append(f"joints (bends as joints, pipe length {pipe_len:g} m) at chainage (m): "
+                         + ", ".join(f"{u.checkpoint.first.s_m:.2f}->{u.checkpoint.second.s_m:.2f}"
+                                     f" ({u.checkpoint.n_sections}x)" for u in joints))
+        else:
+            notes.append(f"joints: none usable ({len(detection.bends)} bend(s) detected)")
+    elif o.joints and detection is not None:
+        notes.append("joints: pipe_section_m not given in run.yaml, none used")
+    cps_used = []
+    if o.control_points:
+        for name, s_cp, p_meas, sigma in chainage_points(builder):
+            if not tr.s_m[0] <= s_cp <= tr.s_m[-1]:
+                notes.append(f"control point {name!r}: chainage {s_cp:g} m outside the pass, not used")
+                continue
+            moving = np.flatnonzero(np.diff(tr.s_m) > 1e-6)
+            t_cp = float(np.interp(s_cp, tr.s_m[moving], tr.t_s[moving]))
+            g.add(interpolated_fix_factor(builder, t_cp, p_meas, sigma))
+            cps_used.append((name, s_cp, t_cp))
+        if cps_used:
+            notes.append("control points by chainage: " + ", ".join(f"{n} ({s:g} m, t {t:.1f} s)"
+                                                                    for n, s, t in cps_used))
+    return PipeFactors(g, detection, tuple(sections), tuple(joints), tuple(cps_used), tuple(notes))
+
+
+def chainage_points(builder) -> list[tuple[str, float, np.ndarray, np.ndarray]]:
+    """The run's fixes given by chainage only (no time): (name, chainage, p_n, sigma)."""
+    from graphmap import alignment as _alignment
+
+    out = []
+    for fix in builder.run.gnss:
+        if fix.t_s is None and fix.chainage_m is not None and fix.name not in ("entry", "exit"):
+            p, s = _alignment.gnss_point_n(builder.run, builder.frame, fix.name)
+            out.append((fix.name, float(fix.chainage_m), p, s))
+    return out
+
+
+def interpolated_fix_factor(builder, t_s: float, p_meas_n_m: np.ndarray, sigma_enu_m: np.ndarray):
+    """A fix of the GNSS point at ``t_s`` on the keyframe before it (IMU-interpolated)."""
+    Xk, Vk, _ = keys_of(builder)
+    i = int(np.clip(np.searchsorted(builder.t_kf_s, t_s, side="right") - 1, 0, builder.n_keyframes - 1))
+    delta = imu_delta_between(builder.run.imu.t_s, builder.omega_hold_b, builder.f_hold_b,
+                              builder.gyro_bias_hat, builder.accel_bias_hat, int(builder.kf_index[i]), t_s)
+    return control_point_factor(Xk(i), Vk(i), delta, builder.g_n, builder.run.config.gnss.lever_arm_b_m,
+                                p_meas_n_m, gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigma_enu_m, float)))
+
+
+def wanted(o) -> bool:
+    return bool(o.straight_sections or o.joints or o.control_points)
+
+
+def refine(builder, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, options, cal_key: int):
+    """Add the pipe factors found on ``values`` (a solution of ``graph``) and re-solve from
+    it. Returns (graph with them, new solution, notes, PipeFactors)."""
+    from graphmap.solvers.lm import optimize
+
+    pf = pipe_factors(builder, values, options, cal_key)
+    notes = list(pf.notes)
+    if pf.graph.size() == 0:
+        return graph, values, notes, pf
+    g2 = gtsam.NonlinearFactorGraph(graph)
+    g2.push_back(pf.graph)
+    res = optimize(g2, values, options.lm_settings())
+    notes.append(f"pipe factors ({pf.graph.size()}): {res.iterations} LM iterations, error "
+                 f"{res.initial_error:.4g} -> {res.final_error:.4g}{'' if res.converged else ' (not converged)'}")
+    return g2, res.values, notes, pf
