@@ -76,3 +76,6 @@ output:
 marker_spacing_m: 2.0           # rope marks: markers.csv gets the time each mark passed
 truth_spacing_m: 0.1            # spacing of truth.csv (the surveyed centreline)
 declare_stationary: true        # write the still windows into run.yaml (else estimators detect them)
+control_points_every_m: null    # surveyed control points along the pipe every this many metres of chainage
+                                # (ends excluded): gnss.csv rows cp1, cp2, ... with the time t the IMU passed
+                                # them and the gnss sigma_enu_m; null: entry and exit only

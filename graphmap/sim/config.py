@@ -78,6 +78,7 @@ class SimConfig:
     marker_spacing_m: float
     truth_spacing_m: float
     declare_stationary: bool
+    control_points_every_m: float | None = None  # surveyed points along the pipe (gnss.csv rows with t)
 
     def with_length_scaled(self, factor: float) -> "SimConfig":
         """The same pipe with every piece's length multiplied (e.g. a 1 km version)."""
@@ -196,8 +197,9 @@ def _parse(root: Section) -> SimConfig:
     marker_spacing = root.number("marker_spacing_m", 2.0, positive=True)
     truth_spacing = root.number("truth_spacing_m", 0.1, positive=True)
     declare = root.take("declare_stationary", True, kind=bool)
+    control_every = root.number("control_points_every_m", None, positive=True)
     root.finish()
 
     return SimConfig(name, lat, lon, h, heading, pitch, tuple(pieces), still_start, still_end, speed,
                      imu_rate, odo_rate, osc_a, osc_hz, jerks, jerk_v, jerk_w, roll0, roll_drift, roll_wobble,
-                     return_pass, imu, odometer, gnss, crs, marker_spacing, truth_spacing, declare)
+                     return_pass, imu, odometer, gnss, crs, marker_spacing, truth_spacing, declare, control_every)

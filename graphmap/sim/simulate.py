@@ -107,6 +107,8 @@ def _pass(c: _Common, pipe: PipeGeometry, t0_s: float, slips_s, name: str,
     still = ((t0_s, t_pull), (t_pull + duration, t0_s + t_local_end))
     gnss = (_fix(c, states, t_imu, "entry", 0.5 * (still[0][0] + still[0][1]), rng),
             _fix(c, states, t_imu, "exit", 0.5 * (still[1][0] + still[1][1]), rng))
+    if cfg.control_points_every_m:
+        gnss = gnss + _control_points(c, pipe, motion, states, t_imu, t0_s, rng)
     run = Run(
         config=_run_config(c, name, still if cfg.declare_stationary else None),
         imu=ImuData(t_imu, omega_b, f_b),
@@ -132,6 +134,28 @@ def _fix(c: _Common, states: TrueStates, t_imu: np.ndarray, name: str, t_s: floa
         p = p + rng.normal(0.0, sigma)
     lat, lon, h = c.frame.enu_to_geodetic(p)
     return GnssFix(name, float(lat), float(lon), float(h), sigma.copy())
+
+
+def _control_points(c: _Common, pipe: PipeGeometry, motion: Motion, states: TrueStates, t_imu: np.ndarray,
+                    t0_s: float, rng: np.random.Generator) -> tuple[GnssFix, ...]:
+    """Surveyed points every ``control_points_every_m`` of chainage (the ends excluded):
+    the GNSS point (IMU + lever arm) when the IMU passed that chainage, with the fixes'
+    sigma, named cp1, cp2, ... along the pass, each with its time t."""
+    every = c.cfg.control_points_every_m
+    s_cp = np.arange(every, pipe.length_m - 0.5 * every + 1e-9, every)
+    if len(s_cp) == 0:
+        return ()
+    t_cp = motion.times_at_chainage(s_cp)
+    sigma = c.cfg.gnss.sigma_enu_m
+    out = []
+    for j, (s, t) in enumerate(zip(s_cp, t_cp)):
+        k = int(np.argmin(np.abs(t_imu - (t0_s + t))))
+        p = pipe.position([s])[0] + states.R_nb[k] @ c.cfg.gnss.lever_arm_b_m
+        if not c.ideal:
+            p = p + rng.normal(0.0, sigma)
+        lat, lon, h = c.frame.enu_to_geodetic(p)
+        out.append(GnssFix(f"cp{j + 1}", float(lat), float(lon), float(h), sigma.copy(), t_s=float(t0_s + t)))
+    return tuple(out)
 
 
 def _markers(motion: Motion, t0_s: float, length_m: float, spacing_m: float) -> Markers:
