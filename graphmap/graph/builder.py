@@ -449,12 +449,16 @@ class GraphBuilder:
     def quantisation_guess(self, values: gtsam.Values, stage: OdometerStage) -> np.ndarray:
         """Quantisation states that make the increments agree with a solution of another
         stage: q_{k+1} = q_k + (predicted - counted) over the increments that stage
-        accepted (kernel weight >= 0.5; a rejected one, e.g. a slip, carries q over),
+        accepted (inside Tukey's threshold; a rejected one, e.g. a slip, carries q over),
         then shifted so their mean is half a pulse. Without it Tukey would start with
         every increment up to a pulse (20 sigma of the jitter) off, and reject it."""
         r = self.distance_residuals(values, stage)
         sig = self.distance_sigma_m[stage.quantisation]
-        ok = kernel_weight(stage.kernel, stage.threshold, r) >= 0.5
+        # accepted: inside Tukey's threshold (not weight >= 0.5: an increment at 2.5-4.7 sigma
+        # of the white stage carried over would start the final stage ~20 sigma off, and
+        # stay rejected: measured 0.6 sound increments per run)
+        ok = (np.abs(r) < stage.threshold if stage.kernel == "tukey"
+              else kernel_weight(stage.kernel, stage.threshold, r) >= 0.5)
         step = np.where(ok, r * sig, 0.0)
         q = np.concatenate([[0.0], np.cumsum(step)])
         return q - q.mean() + 0.5 * self.mpp

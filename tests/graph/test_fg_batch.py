@@ -72,6 +72,16 @@ def test_slip_is_down_weighted(cfg):
     assert abs(est.calibration.scale_error - run.sim_truth.odometer_scale_error) < 0.005
 
 
+def test_no_sound_increment_is_rejected_without_a_slip(cfg):
+    """Seed 10 without the slip: the quantisation guess used to carry over increments at
+    2.5-4.7 sigma of the white stage (Tukey weight < 0.5 but not rejected); the final
+    stage then started them ~20 sigma off and kept them rejected (3 on this seed)."""
+    clean = dataclasses.replace(cfg, odometer=dataclasses.replace(cfg.odometer, slips_s=()))
+    run = simulate(clean, seed=10).forward
+    est = graph.estimate(run, GraphOptions(marginals=False))
+    assert np.all(est.robust_weights.weight > 0.5)
+
+
 def test_options_from_dict():
     o = GraphOptions.from_dict({"keyframe_interval_s": 2, "odometer_kernel": "huber"}, "x.yaml")
     assert o.keyframe_interval_s == 2.0 and o.odometer_kernel == "huber"
