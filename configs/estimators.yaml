@@ -51,8 +51,12 @@ fg:
   # Add to each increment's variance what the IMU's white noise puts into the predicted
   # wheel displacement over the interval (accelerometer q_a^2 T^3 / 3, gyro through the
   # tilt of gravity g^2 q_g^2 T^5 / 20; the factor sees the IMU only from keyframe i):
-  # 2.1 -> 2.4 mm per 1 s with the thesis IMU. Without it ~0.7 sound increments per 30 m
-  # run were rejected as slips.
+  # 2.1 -> 2.4 mm per 1 s with the thesis IMU. (It did not change the ~0.8 sound
+  # increments per run that were rejected: their cause was the quantisation guess, fixed
+  # in GraphBuilder.quantisation_guess. At the true states of a simulated run the
+  # increments still scatter 1.6-1.9 sigma RMS, from the simulated IMU scale-factor and
+  # misalignment errors that run.yaml's IMU model does not describe; the quantisation
+  # states absorb it.)
   odometer_imu_noise_floor: true
   # Sideways / vertical velocity of the wheel contact in the odometer frame (1-sigma, a
   # probe centred in a pipe); the displacement sigma over an interval is this x the
@@ -110,6 +114,10 @@ fg:
   # 1-sigma of a keyframe's offset from its section's line (pipe straightness and the
   # probe's play in the pipe).
   straight_sigma_m: 0.005
+  # 1-sigma of the angle between the probe's axis of travel (the odometer axis, with the
+  # mount angles estimated) and its section's line, at every keyframe of the section; <=
+  # 0: no axis factors (the line factors only).
+  straight_direction_sigma_rad: 0.0008726646259971648
   # Robust kernel of the straight-section factors (Block reweighting: a point far off
   # the line, e.g. a section wrongly laid over a bend, is rejected as a whole).
   straight_kernel: tukey
@@ -136,6 +144,15 @@ fg:
   # the instant the first solution passed that chainage (added with the pipe factors).
   # False: entry and exit only.
   control_points: true
+  # 1-sigma of a keyframe's distance from the other pass's track at the same chainage
+  # (across the pipe only; Tukey, Block reweighting).
+  two_way_sigma_m: 0.005
+  # Associations farther than this from the other track (single-pass solutions) are not
+  # made.
+  two_way_gate_m: 0.3
+  # ... nor where the other track turns by more than this between its chords (bends: a
+  # 0.3 m chord there is not the pipe).
+  two_way_max_turn_rad: 0.03490658503988659
   # Compute marginal covariances (sigma_p_n_m, calibration sigmas).
   marginals: true
   lm_max_iterations: 50

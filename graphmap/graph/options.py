@@ -67,8 +67,11 @@ class GraphOptions:
     """Add to each increment's variance what the IMU's white noise puts into the predicted
     wheel displacement over the interval (accelerometer q_a^2 T^3 / 3, gyro through the
     tilt of gravity g^2 q_g^2 T^5 / 20; the factor sees the IMU only from keyframe i):
-    2.1 -> 2.4 mm per 1 s with the thesis IMU. Without it ~0.7 sound increments per 30 m
-    run were rejected as slips."""
+    2.1 -> 2.4 mm per 1 s with the thesis IMU. (It did not change the ~0.8 sound increments
+    per run that were rejected: their cause was the quantisation guess, fixed in
+    GraphBuilder.quantisation_guess. At the true states of a simulated run the increments
+    still scatter 1.6-1.9 sigma RMS, from the simulated IMU scale-factor and misalignment
+    errors that run.yaml's IMU model does not describe; the quantisation states absorb it.)"""
     nonholonomic_sigma_m_per_s: float = 0.01
     """Sideways / vertical velocity of the wheel contact in the odometer frame
     (1-sigma, a probe centred in a pipe); the displacement sigma over an interval
