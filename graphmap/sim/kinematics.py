@@ -58,7 +58,7 @@ def true_states(pipe: PipeGeometry, motion: Motion, t_s: np.ndarray, mount_pitch
     ], axis=-1)
     R_bo = R_bo_from_mount(mount_pitch_rad, mount_heading_rad)
     R = R_no @ R_bo.T
-    omega = omega_no_o @ R_bo  # omega_nb_b = R_bo^T omega_no_o (R_bo is constant)
+    omega = omega_no_o @ R_bo.T  # omega_nb_b = R_bo omega_no_o (R_bo is constant; v_b = R_bo v_o)
     return TrueStates(np.asarray(t_s, float), s, p, v, a, R, euler_from_R_nb(R), omega)
 
 

@@ -152,3 +152,23 @@ def test_probe_moves_along_the_odometer_axis_not_the_imu_axis():
     assert np.max(np.abs(v_o[:, 1:]) / speed[:, None]) < 1e-5
     lean = np.arctan2(v_b[:, 1], v_b[:, 0])  # sideways velocity in the IMU frame
     assert np.median(lean) == pytest.approx(st.mount_heading_rad, abs=1e-4)  # o x = Rz(h) e_x in b
+
+
+def test_gyro_is_the_derivative_of_the_attitude_with_mount_angles():
+    """R^T dR/dt = [omega_nb_b x] at every epoch, with large mount angles (the IMU
+    is rotated in the probe), by central differences of the simulated attitude."""
+    from graphmap.sim.kinematics import true_states
+    from graphmap.sim.motion import Motion, PullProfile
+    from graphmap.sim.pipe import PipeGeometry
+
+    cfg = load_sim_config(CONFIG)
+    pipe = PipeGeometry(np.zeros(3), cfg.initial_heading_rad, cfg.initial_pitch_rad, cfg.pieces)
+    motion = Motion(PullProfile(30.0, 100.0, pipe.length_m, jerk_times_s=(50.0,), roll_drift_rad=0.5,
+                                roll_wobble_rad=0.05), 160.0)
+    t = np.arange(31.0, 129.0, 0.37)
+    h = 1e-5
+    st, plus, minus = (true_states(pipe, motion, t + d, 0.05, -0.08) for d in (0.0, h, -h))
+    dR = (plus.R_nb - minus.R_nb) / (2 * h)
+    W = np.swapaxes(st.R_nb, 1, 2) @ dR
+    omega_fd = np.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]], axis=1)
+    np.testing.assert_allclose(st.omega_nb_b_rad_per_s, omega_fd, atol=1e-8)
