@@ -159,6 +159,8 @@ class OnlineSmoother:
         self._factorization = self.options.factorization
         self._prior = None  # the attitude prior factor in the graph
         self._snapped = False
+        self._frozen = gtsam.KeyList()  # keys held at their linearisation point (old keyframes)
+        self._n_frozen = 0
         self._reanchored: float | None = None
         self._records: list[tuple[int, float, int]] = []  # (IMU index, time, count) per keyframe
         self._p_start = np.zeros(3)
@@ -452,8 +454,8 @@ class OnlineSmoother:
         th.insert(("x", np.array([o.relinearize_rot_rad] * 3 + [o.relinearize_pos_m] * 3)))
         th.insert(("v", np.full(3, o.relinearize_vel_m_per_s)))
         th.insert(("b", np.full(6, o.relinearize_bias)))
-        th.insert(("c", np.full(3, o.relinearize_other)))
-        th.insert(("q", np.full(1, o.relinearize_other)))
+        th.insert(("c", np.full(3, o.relinearize_calibration)))
+        th.insert(("q", np.full(1, o.relinearize_pulse_fraction_m)))
         p.setRelinearizeThreshold(th)
         p.relinearizeSkip = o.relinearize_skip
         p.setFactorization(factorization)
@@ -464,20 +466,30 @@ class OnlineSmoother:
 
     # --- iSAM2 updates ------------------------------------------------------------------------
     def _isam_update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
-                     remove: list[gtsam.NonlinearFactor] = ()) -> int:
+                     remove: list[gtsam.NonlinearFactor] = (), freeze: bool = True) -> int:
         """One iSAM2 update (new factors, new values, factors to remove); returns the number
         of variables relinearised. If iSAM2 finds the system indeterminate (Cholesky on a
         nearly unobservable heading), it is rebuilt from its linearisation point with QR
-        factorisation and the update repeated - once; a second failure is raised."""
+        factorisation and the update repeated - once; a second failure is raised.
+
+        ``freeze``: hold the keyframes older than OnlineOptions.relinearize_window_s at their
+        linearisation point (noRelinKeys). Until the exit fix the plan's heading drifts
+        with every update by a few mrad, which crosses the rotation threshold at every
+        keyframe at once and relinearises the whole pass (measured on 1 km: 200-350 ms
+        updates, growing); the factors are heading-invariant (relative IMU rotations,
+        body-frame odometer), so the old linearisation stays valid and the delta carries
+        the change."""
         new = [graph.at(i) for i in range(graph.size())]
         idx = [self._index[id(f)] for f in remove]
         try:
+            up = gtsam.ISAM2UpdateParams()
             if idx:
-                up = gtsam.ISAM2UpdateParams()
                 up.removeFactorIndices = idx
-                res = self._isam.update(graph, values, up)
-            else:
-                res = self._isam.update(graph, values)
+            if freeze:
+                self._age_out()
+                if self._frozen.size():
+                    up.noRelinKeys = self._frozen
+            res = self._isam.update(graph, values, up)
         except RuntimeError as exc:
             if self._factorization == "QR":
                 raise
@@ -496,6 +508,18 @@ class OnlineSmoother:
             self._store(new[i], int(j))
         self._after_update()
         return res.getVariablesRelinearized()
+
+    def _age_out(self) -> None:
+        """Append to the frozen keys the keyframes that left the relinearisation window."""
+        b = self.builder
+        t = b.t_kf_list
+        limit = t[-1] - self.options.relinearize_window_s
+        q = b.final_stage().quantisation == "state"
+        while self._n_frozen < len(t) and t[self._n_frozen] < limit:
+            j = self._n_frozen
+            for key in (X(j), V(j), B(j)) + ((Q(j),) if q else ()):
+                self._frozen.push_back(key)
+            self._n_frozen += 1
 
     def _store(self, f, j: int) -> None:
         while len(self._factors) <= j:
@@ -600,7 +624,7 @@ class OnlineSmoother:
             self._prior = b._attitude_prior(b.anchor) if batch_options.attitude_prior_sigma_scale > 0 else None
             if self._prior is not None:
                 graph.add(self._prior)
-            relin = self._isam_update(graph, values, old)
+            relin = self._isam_update(graph, values, old, freeze=False)
             relin += self._iterate(self.options.fix_iterations)
             self._reanchored = 0.0
             return self._record(k, t0, relin)

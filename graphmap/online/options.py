@@ -33,9 +33,21 @@ class OnlineOptions:
     relinearize_bias: float = 1e-3
     """B (accelerometer [m/s^2] and gyro [rad/s] alike): gtsam's IMU factor corrects bias
     changes to first order itself, the odometer factors are linear in the bias."""
-    relinearize_other: float = 1e-3
-    """C (k, mount pitch, mount heading) and Q (pulse fraction [m]): both enter linearly
-    or nearly so."""
+    relinearize_calibration: float = 2e-3
+    """C = [k, mount pitch, mount heading]: one variable in every odometer factor, so
+    relinearising it relinearises the whole graph. 2e-3 moves a 0.5 m increment by 1 mm
+    through k (0.4 sigma) and the non-holonomic rows by 1 mm of their 10 mm."""
+    relinearize_pulse_fraction_m: float = 1e-3
+    """Q (pulse fraction [m]): linear in the factor, but the robust weight is taken at the
+    linearisation point, so a stale Q is a stale weight (measured: 1e-2 let Tukey reject
+    a dozen sound increments on the reference pipe)."""
+    relinearize_window_s: float = 60.0
+    """Keyframes older than this (behind the newest) are held at their linearisation point
+    (iSAM2 noRelinKeys) during the pull: the heading of the whole plan drifts by mrad
+    from update to update until the exit fix, and would relinearise every keyframe at
+    once (1 km: 200-350 ms updates, growing with the length). The factors are
+    heading-invariant, so the delta carries the change; the updates after a GNSS fix
+    and the final relinearisation release them all."""
     relinearize_skip: int = 1
     """Check for relinearisation every this many updates (1: every keyframe)."""
     factorization: str = "QR"
@@ -119,7 +131,7 @@ class OnlineOptions:
         if self.factorization not in FACTORIZATIONS:
             raise ValueError(f"factorization: {self.factorization!r} is not one of {', '.join(FACTORIZATIONS)}")
         for name in ("relinearize_rot_rad", "relinearize_pos_m", "relinearize_vel_m_per_s", "relinearize_bias",
-                     "relinearize_other", "final_tolerance_m", "slip_gate_sigma", "reanchor_heading_deg", "attitude_prior_sigma_scale", "slip_gate_speed_sigma_m_per_s", "heading_sigma_deg", "weight_window_s"):
+                     "relinearize_calibration", "relinearize_window_s", "relinearize_pulse_fraction_m", "final_tolerance_m", "slip_gate_sigma", "reanchor_heading_deg", "attitude_prior_sigma_scale", "slip_gate_speed_sigma_m_per_s", "heading_sigma_deg", "weight_window_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive")
         for name in ("relinearize_skip", "final_max_iterations"):
