@@ -6,10 +6,13 @@ the translation block is rotated to ``n`` with ``R_nb Sigma_tt R_nb^T``.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import gtsam
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -23,9 +26,17 @@ def position_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, 
     """Marginal position covariances (in n) of ``pose_keys`` and full marginals of ``other_keys``,
     from the graph linearised at ``values`` (robust factors with their final weights)."""
     lin = graph.linearize(values)
-    marg = gtsam.Marginals(lin, values)
+    try:
+        marginal_cov = gtsam.Marginals(lin, values).marginalCovariance
+    except RuntimeError as exc:  # Cholesky: "indeterminate" on a poorly conditioned clique
+        # (measured on a 1 km run: near a quantisation state); QR elimination is robust to it
+        log.warning("marginals: Cholesky failed (%s); using QR elimination", str(exc).strip().splitlines()[0])
+        tree = lin.eliminateMultifrontal(gtsam.Ordering.Colamd(gtsam.VariableIndex(lin)), gtsam.EliminateQR)
+
+        def marginal_cov(key):
+            return np.linalg.inv(tree.marginalFactor(key, gtsam.EliminateQR).information())
     cov = np.empty((len(pose_keys), 3, 3))
     for i, key in enumerate(pose_keys):
         R = values.atPose3(key).rotation().matrix()
-        cov[i] = R @ marg.marginalCovariance(key)[3:, 3:] @ R.T
-    return PositionMarginals(cov, {k: marg.marginalCovariance(k) for k in other_keys})
+        cov[i] = R @ marginal_cov(key)[3:, 3:] @ R.T
+    return PositionMarginals(cov, {k: marginal_cov(k) for k in other_keys})
