@@ -150,17 +150,17 @@ def section_keyframes(section: StraightSection, s_kf_m: np.ndarray) -> SectionUs
 
 
 def pipe_factors(builder, values: gtsam.Values, options, cal_key: int,
-                 track: PassTrack | None = None) -> PipeFactors:
-    """The pipe factors of one pass from a solution of its graph (see the module doc)."""
+                 track: PassTrack | None = None, detection: SectionDetection | None = None) -> PipeFactors:
+    """The pipe factors of one pass from a solution of its graph (see the module doc).
+    ``detection``: use these sections and bends instead of detecting them (tests)."""
     o = options
     Xk, Vk, _ = keys_of(builder)
     tr = track or pass_track(builder, values, cal_key)
     g = gtsam.NonlinearFactorGraph()
     notes = []
-    detection = None
     sections: list[SectionUse] = []
     joints: list[JointUse] = []
-    if o.straight_sections or o.joints:
+    if detection is None and (o.straight_sections or o.joints):
         detection = detect_sections(tr.t_s, tr.p_n_m, tr.R_nb, section_settings(o), tr.axis_b)
     if o.straight_sections and detection is not None:
         noise = block_robust(o.straight_kernel, o.straight_kernel_threshold,
@@ -251,12 +251,13 @@ def wanted(o) -> bool:
     return bool(o.straight_sections or o.joints or o.control_points)
 
 
-def refine(builder, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, options, cal_key: int):
+def refine(builder, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, options, cal_key: int,
+           detection: SectionDetection | None = None):
     """Add the pipe factors found on ``values`` (a solution of ``graph``) and re-solve from
     it. Returns (graph with them, new solution, notes, PipeFactors)."""
     from graphmap.solvers.lm import optimize
 
-    pf = pipe_factors(builder, values, options, cal_key)
+    pf = pipe_factors(builder, values, options, cal_key, detection=detection)
     notes = list(pf.notes)
     if pf.graph.size() == 0:
         return graph, values, notes, pf

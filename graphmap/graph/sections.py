@@ -43,9 +43,9 @@ class SectionSettings:
     """Thresholds of the detection (SI units; see the module docstring)."""
 
     grid_step_m: float = 0.05
-    curvature_window_m: float = 1.0
+    curvature_window_m: float = 0.4
     straight_max_curvature_rad_per_m: float = 0.3 * DEG
-    trim_m: float = 0.3
+    trim_m: float = 0.1
     min_length_m: float = 3.0
     max_turn_rad: float = 0.5 * DEG
     max_line_rms_m: float = 0.01

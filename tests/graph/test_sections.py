@@ -1,0 +1,147 @@
+"""Straight sections, bends and joints (graphmap.graph.sections) on known geometry, and
+the pipe factors in fg-batch: they help on the W pipe, a misdetected section cannot
+wreck the solution, and a continuously curving bore is left alone."""
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+from gtsam.symbol_shorthand import X
+
+from graphmap import graph
+from graphmap.evaluate import truth_trajectory_enu
+from graphmap.graph import pipefactors
+from graphmap.graph.options import GraphOptions
+from graphmap.graph.sections import (DEG, Bend, SectionDetection, StraightSection, detect_sections,
+                                     joint_checkpoints)
+from graphmap.graph.twoway import solve_pass
+from graphmap.sim import load_sim_config, simulate
+from graphmap.sim.pipe import PipeGeometry
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+PLAIN = dict(straight_sections=False, joints=False)
+
+
+def _track(name, speed=0.3, heading_noise_rad_per_rts=0.0, seed=0):
+    """Times, positions and FRD attitudes (x along the tangent) of a configured pipe at a
+    constant speed, the attitude optionally with a heading random walk."""
+    cfg = load_sim_config(CONFIGS / f"{name}.yaml")
+    pipe = PipeGeometry(np.zeros(3), cfg.initial_heading_rad, cfg.initial_pitch_rad, cfg.pieces)
+    s = np.append(np.arange(0.0, pipe.length_m, 0.01), pipe.length_m)
+    d = pipe.tangent(s)
+    if heading_noise_rad_per_rts:
+        dt = 0.01 / speed
+        psi = np.cumsum(np.random.default_rng(seed).normal(0.0, heading_noise_rad_per_rts * np.sqrt(dt), len(s)))
+        c, sn = np.cos(psi), np.sin(psi)
+        d = np.column_stack([c * d[:, 0] - sn * d[:, 1], sn * d[:, 0] + c * d[:, 1], d[:, 2]])
+    y = np.cross(d, [0.0, 0.0, 1.0])
+    y /= np.linalg.norm(y, axis=1, keepdims=True)
+    R = np.stack([d, y, np.cross(d, y)], axis=-1)
+    return s / speed, pipe.position(s), R
+
+
+def test_w_pipe_geometry_gives_five_sections_and_four_bends_at_the_joints():
+    det = detect_sections(*_track("thesis_w_pipe"))
+    assert len(det.sections) == 5
+    for sec, (a, b) in zip(det.sections, [(0.0, 5.7), (6.3, 11.7), (12.3, 17.7), (18.3, 23.7), (24.3, 30.0)]):
+        assert a - 1e-9 <= sec.s_start_m < a + 1.0 and b - 1.0 < sec.s_end_m <= b + 1e-9
+        assert sec.turn_rad < 0.01 * DEG and sec.line_rms_m < 1e-4
+    np.testing.assert_allclose([b.s_m for b in det.bends], [6.0, 12.0, 18.0, 24.0], atol=0.01)
+    for b in det.bends:
+        assert 30 * DEG < b.angle_rad < 31 * DEG  # 30 deg turn with a 6 deg climb change
+    cps = joint_checkpoints(det.bends, 6.0)
+    assert [c.n_sections for c in cps] == [1, 1, 1]
+    np.testing.assert_allclose([c.estimated_length_m for c in cps], 6.0, atol=0.01)
+
+
+def test_detection_survives_gyro_like_heading_noise():
+    # 0.03 deg/s/rtHz (the simulated gyro's white noise), not smoothed by any estimator
+    det = detect_sections(*_track("thesis_w_pipe", heading_noise_rad_per_rts=0.03 * DEG, seed=4))
+    assert len(det.sections) == 5
+    assert len(det.bends) == 4
+
+
+def test_curved_bore_has_nothing_straight_and_no_bends():
+    det = detect_sections(*_track("curved_bore"))
+    assert det.sections == ()
+    assert det.bends == ()
+    assert det.rejected  # the low-curvature stretches where pieces meet were looked at and refused
+    assert all(reason == "short" for *_, reason in det.rejected)
+    assert np.min(det.curvature_rad_per_m[len(det.s_m) // 10:-len(det.s_m) // 10]) < 0.3 * DEG
+
+
+def test_joint_checkpoints_skip_bends_off_the_pipe_length():
+    bends = tuple(Bend(s, s / 0.3, 30 * DEG, s - 0.3, s + 0.3) for s in (6.0, 12.02, 15.0, 24.0, 30.1))
+    cps = joint_checkpoints(bends, 6.0)
+    # 6 -> 12.02: 1 length; 12.02 -> 15: 3 m, no; 15 -> 24: 9 m, no; 24 -> 30.1: 1.7 % off, yes
+    assert [(c.first.s_m, c.second.s_m, c.n_sections) for c in cps] == [(6.0, 12.02, 1), (24.0, 30.1, 1)]
+    assert joint_checkpoints(bends, None) == ()
+
+
+@pytest.fixture(scope="module")
+def w_run():
+    cfg = dataclasses.replace(load_sim_config(CONFIGS / "thesis_w_pipe.yaml"), return_pass=False)
+    run = simulate(cfg, seed=3).forward
+    return dataclasses.replace(run, config=dataclasses.replace(run.config, pipe_section_m=6.0))
+
+
+def _max_errors(run, est):
+    t, p = truth_trajectory_enu(run, est.frame)
+    e = est.p_n_m - np.column_stack([np.interp(est.t_s, t, p[:, i]) for i in range(3)])
+    return float(np.max(np.hypot(e[:, 0], e[:, 1]))), float(np.max(np.abs(e[:, 2]))), e
+
+
+def test_fg_batch_uses_sections_and_joints_and_gains_in_height(w_run):
+    plain = graph.estimate(w_run, GraphOptions(**PLAIN))
+    est = graph.estimate(w_run)
+    notes = "\n".join(est.notes)
+    assert "straight sections (chainage, m): " in notes and notes.count(" pts)") == 5
+    assert "joints (bends as joints, pipe length 6 m)" in notes
+    h0, v0, _ = _max_errors(w_run, plain)
+    h1, v1, e1 = _max_errors(w_run, est)
+    # measured on this seed (committed simulator): 0.043 / 0.062 m plain, 0.045 / 0.029 m with them
+    assert v1 < 0.6 * v0
+    assert h1 < h0 + 0.01
+    z = np.sqrt(np.mean((e1 / est.sigma_p_n_m) ** 2))
+    assert 0.5 < z < 1.6
+
+
+def _solution(run, o):
+    builder = graph.make_builder(run, o)
+    g, sol, _, _ = solve_pass(builder, o)
+    return builder, g, sol
+
+
+def test_a_section_laid_over_a_bend_is_rejected_by_the_kernel(w_run):
+    """Force a 'straight section' from 3 m to 9 m, across the 30 deg joint at 6 m. With
+    the Tukey kernel the factors there are rejected and the track stays as it was; the
+    same factors Gaussian drag it tens of centimetres off."""
+    o = GraphOptions(**PLAIN)
+    builder, g, sol = _solution(w_run, o)
+    tr = pipefactors.pass_track(builder, sol, graph.CAL_KEY)
+    t_of = lambda s: float(np.interp(s, tr.s_m, tr.t_s))  # noqa: E731
+    d = tr.p_n_m[np.searchsorted(tr.s_m, 9.0)] - tr.p_n_m[np.searchsorted(tr.s_m, 3.0)]
+    bogus = StraightSection(3.0, 9.0, t_of(3.0), t_of(9.0), d / np.linalg.norm(d), 0.0, 0.0)
+    det = SectionDetection(np.zeros(0), np.zeros(0), (bogus,), (), ())
+    base = dataclasses.replace(o, straight_sections=True)
+    errors = {}
+    for kernel in ("tukey", "none"):
+        _, sol2, notes, pf = pipefactors.refine(builder, g, sol, dataclasses.replace(base, straight_kernel=kernel),
+                                                graph.CAL_KEY, detection=det)
+        assert len(pf.sections) == 1 and len(pf.sections[0].points) > 10
+        p0 = np.array([sol.atPose3(X(k)).translation() for k in range(builder.n_keyframes)])
+        p1 = np.array([sol2.atPose3(X(k)).translation() for k in range(builder.n_keyframes)])
+        errors[kernel] = float(np.max(np.linalg.norm(p1 - p0, axis=1)))
+    assert errors["none"] > 0.2
+    assert errors["tukey"] < 0.05
+
+
+def test_curved_bore_is_left_alone():
+    cfg = dataclasses.replace(load_sim_config(CONFIGS / "curved_bore.yaml"), return_pass=False)
+    run = simulate(cfg, seed=1).forward
+    plain = graph.estimate(run, GraphOptions(**PLAIN, marginals=False))
+    est = graph.estimate(run, GraphOptions(marginals=False))
+    assert "straight sections: none detected" in est.notes
+    assert not any(n.startswith("pipe factors") for n in est.notes)
+    np.testing.assert_array_equal(est.p_n_m, plain.p_n_m)
