@@ -145,6 +145,7 @@ class OnlineSmoother:
         self._f: list[np.ndarray] = []
         self._od_t: list[float] = []
         self._od_count: list[int] = []
+        self._od_cursor = 0
         self._fixes: dict[str, tuple[float, np.ndarray, np.ndarray]] = {}  # name -> (t_target, p, sigma)
         self._pending: list[str] = []
         self._fix_objects: dict[str, GnssFix] = {}
@@ -350,10 +351,15 @@ class OnlineSmoother:
     _step: int | None = None
 
     def _count_at(self, t: float) -> int:
-        i = int(np.searchsorted(self._od_t, t + _EPS_T, side="right")) - 1
+        """The last count at or before t (the first one if none is): as the batch's lookup,
+        walking forward from the last keyframe's (times only grow)."""
         if not self._od_count:
             return 0
-        return self._od_count[max(i, 0)]
+        i = self._od_cursor
+        while i + 1 < len(self._od_t) and self._od_t[i + 1] <= t + _EPS_T:
+            i += 1
+        self._od_cursor = i
+        return self._od_count[i]
 
     def _block(self, i0: int, i1: int):
         return self.builder.hold(np.asarray(self._t[i0:i1 + 1]), np.asarray(self._omega[i0:i1 + 1]),

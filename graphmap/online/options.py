@@ -41,7 +41,7 @@ class OnlineOptions:
     """Q (pulse fraction [m]): linear in the factor, but the robust weight is taken at the
     linearisation point, so a stale Q is a stale weight (measured: 1e-2 let Tukey reject
     a dozen sound increments on the reference pipe)."""
-    relinearize_window_s: float = 60.0
+    relinearize_window_s: float = 10.0
     """Keyframes older than this (behind the newest) are held at their linearisation point
     (iSAM2 noRelinKeys) during the pull: the heading of the whole plan drifts by mrad
     from update to update until the exit fix, and would relinearise every keyframe at
