@@ -23,7 +23,15 @@ API
     ``gnss``            fixes in the graph so far, ``+``-joined (``entry+exit``)
     ==================  =========================================================
 
-    ``progress(live: LiveEstimate)`` is called after every keyframe update.
+    ``progress(live: LiveEstimate)`` is called after every keyframe update;
+    ``format_progress(live)`` makes the terminal line of one.
+
+The run directory is loaded whole (``graphmap.io.load_run``) and replayed; the
+estimator itself (``OnlineSmoother``) takes measurements one at a time and needs,
+up front, only the run's configuration, its frame, the still windows and - with
+``OnlineOptions.heading = "alignment"`` - the coarse alignment (whose heading uses
+the exit point's position, as fg-batch's does; the exit *fix* still enters only when
+the probe arrives).
 """
 
 from __future__ import annotations
@@ -32,6 +40,8 @@ import logging
 import time
 from collections.abc import Callable
 from pathlib import Path
+
+import numpy as np
 
 from graphmap import alignment as _alignment
 from graphmap.graph.options import GraphOptions
@@ -43,7 +53,7 @@ from graphmap.results import TrajectoryEstimate
 from graphmap.rundata import Run
 
 __all__ = ["METHOD", "LiveEstimate", "OnlineOptions", "OnlineSmoother", "ONLINE_CSV_COLUMNS", "estimate",
-           "online_csv", "replay", "smoother_for"]
+           "format_progress", "online_csv", "replay", "run_stream", "smoother_for"]
 
 log = logging.getLogger(__name__)
 
@@ -117,6 +127,18 @@ def online_csv(history) -> str:
             f"{1e3 * x.update_time_s:.3f}", f"{x.robust_weight:.4f}", f"{x.robust_weight_min:.4f}",
             str(x.relinearized), "+".join(x.gnss)]))
     return "\n".join(lines) + "\n"
+
+
+def format_progress(live: LiveEstimate) -> str:
+    """One terminal line for a live estimate (what the CLI's progress callback prints):
+    time, chainage, position, horizontal and vertical 1-sigma, update latency, the
+    lowest odometer weight of the last seconds (a slip shows as ~0) and the fixes in."""
+    sh = float(np.hypot(live.sigma_p_n_m[0], live.sigma_p_n_m[1]))
+    e, n, u = (float(x) for x in live.p_n_m)
+    flag = "  SLIP?" if live.robust_weight_min < 0.5 else ""
+    return (f"t {live.t_s:7.1f} s  chainage {live.chainage_m:8.2f} m  e {e:9.2f} n {n:9.2f} u {u:7.2f} m  "
+            f"sigma h {sh:6.2f} v {float(live.sigma_p_n_m[2]):5.2f} m  update {1e3 * live.update_time_s:6.1f} ms  "
+            f"w_min {live.robust_weight_min:4.2f}  [{'+'.join(live.gnss) or '-'}]{flag}")
 
 
 def _with_runtime(est: TrajectoryEstimate, runtime_s: float) -> TrajectoryEstimate:

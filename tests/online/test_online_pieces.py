@@ -154,3 +154,27 @@ def test_smoother_fed_by_hand(run):
     p_est = pose.translation() + pose.rotation().matrix() @ np.asarray(run.config.gnss.lever_arm_b_m)
     assert np.linalg.norm(p_est - p_exit) < 0.05
     assert est.t_s[-1] == pytest.approx(imu.t_s[-1])
+
+
+def test_progress_line_names_chainage_sigma_latency_and_slip():
+    from graphmap.online import LiveEstimate, format_progress
+
+    live = LiveEstimate(t_s=99.0, keyframe=99, chainage_m=17.25, p_n_m=np.array([10.0, 12.0, -0.3]),
+                        sigma_p_n_m=np.array([0.3, 0.4, 0.05]), v_n_m_per_s=np.zeros(3), update_time_s=0.0123,
+                        robust_weight=0.0, robust_weight_min=0.0, relinearized=5, gnss=("entry",))
+    line = format_progress(live)
+    for part in ("chainage    17.25 m", "sigma h   0.50", "update   12.3 ms", "[entry]", "SLIP?"):
+        assert part in line
+
+
+def test_replay_of_a_run_directory_writes_online_csv(run, tmp_path):
+    """What `graphmap online RUN_DIR --out OUT_DIR` will do: load the directory, replay it."""
+    from graphmap.io import load_run, write_run
+
+    d = write_run(run, tmp_path / "run")
+    lines = []
+    est = online.replay(load_run(d), tmp_path / "out", progress=lambda x: lines.append(online.format_progress(x)))
+    text = (tmp_path / "out" / "online.csv").read_text()
+    assert text.splitlines()[0] == ",".join(online.ONLINE_CSV_COLUMNS)
+    assert len(text.splitlines()) == len(lines) + 1
+    assert est.method == "fg-isam2" and est.runtime_s > 0
