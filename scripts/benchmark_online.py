@@ -111,14 +111,16 @@ def main(argv=None) -> int:
     est, lives, wall = _replay(run)
     st = _update_stats(lives)
     agree = _agreement(est, batch)
-    true_heading = float(np.degrees(run.truth_trajectory.rph_rad[int(np.searchsorted(run.truth_trajectory.t_s, 30.0)), 2]))
+    i30 = int(np.searchsorted(run.truth_trajectory.t_s, 30.0))
+    true_heading = float(np.degrees(run.truth_trajectory.rph_rad[i30, 2]))
     opts_unknown = OnlineOptions(heading="given", initial_heading_deg=true_heading - 90.0)
     est_u, lives_u, wall_u = _replay(run, opts_unknown)
     st_u = _update_stats(lives_u)
     agree_u = _agreement(est_u, batch)
 
     md += ["## Reference pipe (thesis W pipe, seed 1)", "",
-           "| heading | keyframe updates | p50 [ms] | p95 [ms] | max [ms] | replay (incl. final) | final vs fg-batch (max over every epoch) |",
+           "| heading | keyframe updates | p50 [ms] | p95 [ms] | max [ms] | replay (incl. final) "
+           "| final vs fg-batch (max over every epoch) |",
            "|---|---|---|---|---|---|---|",
            _row("coarse alignment (default)", st, wall, duration, agree),
            _row("unknown (given 90 deg off)", st_u, wall_u, duration, agree_u), "",
@@ -144,7 +146,8 @@ def main(argv=None) -> int:
     fig, ax = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
     ax[0].plot(t, eh, label="live horizontal error (coarse-alignment heading)")
     ax[0].plot(t, sh, "--", label="live horizontal 1-sigma")
-    ax[0].plot(tu, np.hypot(eu[:, 0], eu[:, 1]), alpha=0.6, label="live horizontal error, heading unknown (90 deg off)")
+    ax[0].plot(tu, np.hypot(eu[:, 0], eu[:, 1]), alpha=0.6,
+               label="live horizontal error, heading unknown (90 deg off)")
     ax[0].set_yscale("log")
     ax[0].set_ylabel("m")
     ax[1].plot(t, np.abs(e[:, 2]), label="live |height error|")

@@ -131,7 +131,10 @@ class OnlineOptions:
         if self.factorization not in FACTORIZATIONS:
             raise ValueError(f"factorization: {self.factorization!r} is not one of {', '.join(FACTORIZATIONS)}")
         for name in ("relinearize_rot_rad", "relinearize_pos_m", "relinearize_vel_m_per_s", "relinearize_bias",
-                     "relinearize_calibration", "relinearize_window_s", "relinearize_pulse_fraction_m", "final_tolerance_m", "slip_gate_sigma", "reanchor_heading_deg", "attitude_prior_sigma_scale", "slip_gate_speed_sigma_m_per_s", "heading_sigma_deg", "weight_window_s"):
+                     "relinearize_calibration", "relinearize_pulse_fraction_m", "relinearize_window_s",
+                     "wildfire_threshold", "slip_gate_sigma", "slip_gate_speed_sigma_m_per_s",
+                     "final_tolerance_m", "reanchor_heading_deg", "heading_sigma_deg",
+                     "attitude_prior_sigma_scale", "weight_window_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive")
         for name in ("relinearize_skip", "final_max_iterations"):

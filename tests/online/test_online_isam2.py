@@ -117,10 +117,37 @@ def test_unknown_heading_with_a_still_start_does_not_break_isam2(run, batch):
     assert np.max(np.hypot(e[:, 0], e[:, 1])) < 0.25
 
 
-def test_cholesky_failure_falls_back_to_qr(run):
-    opts = OnlineOptions(factorization="CHOLESKY", heading="given", initial_heading_deg=0.0)
-    sm = online.smoother_for(run, opts)
-    est = online.run_stream(run, sm)
-    assert sm._factorization in ("QR", "CHOLESKY")
-    assert np.all(np.isfinite(est.p_n_m))
-    assert sm.current().gnss == ("entry", "exit")
+class _FailsOnce:
+    """An ISAM2 whose next update with new factors raises what gtsam raises for an
+    indeterminate system (Cholesky), then behaves."""
+
+    def __init__(self, real):
+        self.real, self.raised = real, False
+
+    def update(self, *args):
+        if not self.raised and args and args[0].size() > 0:
+            self.raised = True
+            raise RuntimeError("\nIndeterminate linear system detected while working near variable\n7 (x60).\n")
+        return self.real.update(*args)
+
+    def __getattr__(self, name):
+        return getattr(self.real, name)
+
+
+def test_indeterminate_cholesky_update_is_retried_on_qr(run, batch):
+    """A Cholesky iSAM2 that fails mid-pull is rebuilt from its linearisation point on QR
+    and the stream goes on; the final estimate is still fg-batch's."""
+    sm = online.smoother_for(run, OnlineOptions(factorization="CHOLESKY"))
+    proxies = []
+
+    def inject(live):
+        if live.keyframe == 60 and not proxies:
+            proxies.append(_FailsOnce(sm._isam))
+            sm._isam = proxies[0]
+
+    est = online.run_stream(run, sm, progress=inject)
+    assert proxies and proxies[0].raised
+    assert sm._factorization == "QR"
+    assert [x.keyframe for x in sm.history] == sorted({x.keyframe for x in sm.history})
+    d = np.linalg.norm(est.p_n_m - batch.p_n_m, axis=1)
+    assert d.max() <= 0.01, f"max {d.max():.4f} m"
