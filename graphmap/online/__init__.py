@@ -7,6 +7,8 @@ fixes arrive (the exit fix only when the probe has reached the exit).
 
 API
     ``estimate(run, options, graph_options) -> TrajectoryEstimate``  (method fg-isam2)
+    ``live_replay(run, options, graph_options, realtime, progress) -> OnlineResult`` (estimate,
+    live history, online.csv text; writes nothing), and
     ``replay(run, out_dir, options, graph_options, realtime, progress) -> TrajectoryEstimate``,
     which also writes ``OUT_DIR/online.csv`` (atomically), one row per keyframe update:
 
@@ -39,6 +41,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -52,8 +55,9 @@ from graphmap.online.stream import GnssEvent, ImuEvent, OdometerEvent, events, p
 from graphmap.results import TrajectoryEstimate
 from graphmap.rundata import Run
 
-__all__ = ["METHOD", "LiveEstimate", "OnlineOptions", "OnlineSmoother", "ONLINE_CSV_COLUMNS", "estimate",
-           "format_progress", "online_csv", "replay", "run_stream", "smoother_for"]
+__all__ = ["METHOD", "LiveEstimate", "OnlineOptions", "OnlineResult", "OnlineSmoother", "ONLINE_CSV",
+           "ONLINE_CSV_COLUMNS", "estimate", "format_progress", "live_replay", "online_csv", "replay", "run_stream",
+           "smoother_for"]
 
 log = logging.getLogger(__name__)
 
@@ -103,18 +107,37 @@ def estimate(run: Run, options: OnlineOptions | None = None,
     return _with_runtime(est, time.perf_counter() - t0)
 
 
-def replay(run: Run, out_dir: str | Path, options: OnlineOptions | None = None,
-           graph_options: GraphOptions | None = None, realtime: bool | None = None,
-           progress: Callable[[LiveEstimate], None] | None = None) -> TrajectoryEstimate:
-    """graphmap online: replay ``run`` as a live stream (at real speed if ``realtime``, default
-    ``options.realtime``), write OUT_DIR/online.csv, return the final estimate."""
+@dataclass(frozen=True)
+class OnlineResult:
+    """A replay's outcome: the final estimate, every live estimate, and online.csv's text."""
+
+    estimate: TrajectoryEstimate
+    history: tuple[LiveEstimate, ...]
+    csv_text: str
+
+
+def live_replay(run: Run, options: OnlineOptions | None = None, graph_options: GraphOptions | None = None,
+                realtime: bool | None = None,
+                progress: Callable[[LiveEstimate], None] | None = None) -> OnlineResult:
+    """Replay ``run`` as a live stream (at real speed if ``realtime``, default
+    ``options.realtime``) and return everything, writing nothing (a caller that writes
+    its own output directory atomically puts ``csv_text`` in it as ONLINE_CSV)."""
     options = options or OnlineOptions()
     rt = options.realtime if realtime is None else realtime
     t0 = time.perf_counter()
     sm = smoother_for(run, options, graph_options)
     est = run_stream(run, sm, rt, progress)
-    atomic_write_text(Path(out_dir) / ONLINE_CSV, online_csv(sm.history))
-    return _with_runtime(est, time.perf_counter() - t0)
+    est = _with_runtime(est, time.perf_counter() - t0)
+    return OnlineResult(est, sm.history, online_csv(sm.history))
+
+
+def replay(run: Run, out_dir: str | Path, options: OnlineOptions | None = None,
+           graph_options: GraphOptions | None = None, realtime: bool | None = None,
+           progress: Callable[[LiveEstimate], None] | None = None) -> TrajectoryEstimate:
+    """``live_replay``, writing OUT_DIR/online.csv (atomically); the final estimate."""
+    res = live_replay(run, options, graph_options, realtime, progress)
+    atomic_write_text(Path(out_dir) / ONLINE_CSV, res.csv_text)
+    return res.estimate
 
 
 def online_csv(history) -> str:
