@@ -3,6 +3,7 @@
     python scripts/benchmark_fg.py --seeds 20                 # accuracy, consistency, calibration
     python scripts/benchmark_fg.py --speed                    # 30 m run: load + solve + write; 1 km run
     python scripts/benchmark_fg.py --keyframes 0.5 1 2 --seeds 5   # keyframe interval study
+    python scripts/benchmark_fg.py --km-seeds 1 2 3 4          # configs/pipe_1km.yaml per seed
 
 Accuracy: each seed is simulated twice from configs/thesis_w_pipe.yaml, with the 6 s
 wheel slip (96-102 s) and without it (same seed, so the same IMU and odometer noise);
@@ -203,6 +204,27 @@ def speed(repeats: int, km: bool):
     return "\n".join(lines) + "\n"
 
 
+def km_runs(seeds) -> str:
+    """configs/pipe_1km.yaml, forward pass, per seed: estimate() time, the process's peak RSS so far
+    (ru_maxrss), max errors and RMS(error / sigma) per axis, the LM notes."""
+    cfg = dataclasses.replace(load_sim_config(ROOT / "configs" / "pipe_1km.yaml"), return_pass=False)
+    lines = ["# fg-batch on configs/pipe_1km.yaml", "",
+             "| seed | estimate() [s] | peak RSS so far [MB] | max h [m] | max v [m] | RMS(err/sigma) e / n / u | notes |",
+             "|---|---|---|---|---|---|---|"]
+    for seed in seeds:
+        run = simulate(cfg, seed=seed).forward
+        t0 = time.perf_counter()
+        est = graph.estimate(run)
+        dt = time.perf_counter() - t0
+        e, _ = _errors(run, est)
+        z = np.sqrt(np.mean((e / est.sigma_p_n_m) ** 2, axis=0))
+        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        lines.append(f"| {seed} | {dt:.1f} | {rss:.0f} | {np.max(np.hypot(e[:, 0], e[:, 1])):.2f} | "
+                     f"{np.max(np.abs(e[:, 2])):.2f} | {z[0]:.2f} / {z[1]:.2f} / {z[2]:.2f} | "
+                     f"{'; '.join(n for n in est.notes if 'LM' in n)} |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, default=20)
@@ -211,6 +233,8 @@ def main(argv=None):
     ap.add_argument("--no-km", action="store_true")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--keyframes", type=float, nargs="*", help="keyframe intervals to compare [s]")
+    ap.add_argument("--km-seeds", type=int, nargs="*", help="run configs/pipe_1km.yaml with these seeds "
+                    "(writes fg_speed_1km.md)")
     ap.add_argument("--option", action="append", default=[], help="GraphOptions override key=value")
     a = ap.parse_args(argv)
     OUT.mkdir(parents=True, exist_ok=True)
@@ -219,6 +243,11 @@ def main(argv=None):
         k, v = kv.split("=", 1)
         opts[k] = type(getattr(GraphOptions, k))(v) if not isinstance(getattr(GraphOptions, k), str) else v
     seeds = list(range(a.first_seed, a.first_seed + a.seeds))
+    if a.km_seeds:
+        text = km_runs(a.km_seeds)
+        (OUT / "fg_speed_1km.md").write_text(text)
+        print(text)
+        return
     if a.speed:
         text = speed(a.repeats, not a.no_km)
         (OUT / "fg_speed.md").write_text(text)
