@@ -254,16 +254,35 @@ def wanted(o) -> bool:
 def refine(builder, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, options, cal_key: int,
            detection: SectionDetection | None = None):
     """Add the pipe factors found on ``values`` (a solution of ``graph``) and re-solve from
-    it. Returns (graph with them, new solution, notes, PipeFactors)."""
+    it. Returns (graph with them, new solution, notes, PipeFactors).
+
+    With redescending kernels (Tukey) the factors are first solved under the convex
+    ``warm_start_kernel`` (Huber), as the odometer stages are: Tukey started from the
+    first solution would reject exactly the factors that contradict its errors
+    (measured: the last section of a run, bent 0.6 deg by the exit fix, had all its
+    axis factors rejected and kept the bend)."""
     from graphmap.solvers.lm import optimize
 
-    pf = pipe_factors(builder, values, options, cal_key, detection=detection)
+    o = options
+    track = pass_track(builder, values, cal_key)
+    pf = pipe_factors(builder, values, o, cal_key, track=track, detection=detection)
     notes = list(pf.notes)
     if pf.graph.size() == 0:
         return graph, values, notes, pf
-    g2 = gtsam.NonlinearFactorGraph(graph)
-    g2.push_back(pf.graph)
-    res = optimize(g2, values, options.lm_settings())
-    notes.append(f"pipe factors ({pf.graph.size()}): {res.iterations} LM iterations, error "
-                 f"{res.initial_error:.4g} -> {res.final_error:.4g}{'' if res.converged else ' (not converged)'}")
-    return g2, res.values, notes, pf
+    stages = [o]
+    if o.warm_start_kernel != "none" and "tukey" in (o.straight_kernel, o.joint_kernel):
+        w = dict(kernel=o.warm_start_kernel, threshold=o.warm_start_kernel_threshold)
+        stages.insert(0, o.with_(straight_kernel=w["kernel"], straight_kernel_threshold=w["threshold"],
+                                 joint_kernel=w["kernel"], joint_kernel_threshold=w["threshold"]))
+    g2 = graph
+    for st in stages:
+        pf_st = pf if st is o else pipe_factors(builder, values, st, cal_key, track=track,
+                                                detection=pf.detection)
+        g2 = gtsam.NonlinearFactorGraph(graph)
+        g2.push_back(pf_st.graph)
+        res = optimize(g2, values, o.lm_settings())
+        values = res.values
+        notes.append(f"pipe factors ({pf_st.graph.size()}, {st.straight_kernel}): {res.iterations} LM iterations, "
+                     f"error {res.initial_error:.4g} -> {res.final_error:.4g}"
+                     f"{'' if res.converged else ' (not converged)'}")
+    return g2, values, notes, pf
