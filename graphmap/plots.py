@@ -33,10 +33,17 @@ EST_COLOR = "tab:blue"
 BAND_COLOR = "tab:blue"
 
 
+# Fixed margins [inches] instead of matplotlib's constrained layout, which cost
+# ~0.9 s per `graphmap run` (it lays every figure out twice).
+MARGIN_LEFT_IN, MARGIN_RIGHT_IN, MARGIN_TOP_IN, MARGIN_BOTTOM_IN, GAP_IN = 1.0, 0.25, 0.4, 0.55, 0.45
+
+
 def _new_figure(w: float, h: float, nrows: int = 1, sharex: bool = False):
-    fig = Figure(figsize=(w, h), layout="constrained")
+    fig = Figure(figsize=(w, h))
     FigureCanvasAgg(fig)
     axes = fig.subplots(nrows, 1, sharex=sharex, squeeze=False)[:, 0]
+    fig.subplots_adjust(left=MARGIN_LEFT_IN / w, right=1 - MARGIN_RIGHT_IN / w, top=1 - MARGIN_TOP_IN / h,
+                        bottom=MARGIN_BOTTOM_IN / h, hspace=GAP_IN * nrows / (h - MARGIN_TOP_IN - MARGIN_BOTTOM_IN))
     return fig, axes
 
 
