@@ -6,8 +6,11 @@ Levenberg-Marquardt driven from Python (``graphmap.solvers.lm``) in stages, each
 started from the last (``GraphBuilder.warm_start_stages``): Huber with the pulse
 quantisation as white noise, Tukey with white quantisation (rejects a slip), then
 Tukey with per-keyframe quantisation states initialised from that solution; then
-marginal covariances and the output trajectory at the IMU rate
-(``graphmap.graph.densify``).
+the pipe factors found on that solution - straight sections, joints, control points
+by chainage (``graphmap.graph.pipefactors``; GraphOptions.straight_sections, joints,
+control_points) - and a re-solve; then marginal covariances and the output
+trajectory at the IMU rate (``graphmap.graph.densify``). Two passes in one graph:
+``graphmap.graph.twoway.estimate_two_way``.
 """
 
 from __future__ import annotations
