@@ -210,6 +210,10 @@ def pipe_factors(builder, values: gtsam.Values, options, cal_key: int,
     elif o.joints and detection is not None:
         notes.append("joints: pipe_section_m not given in run.yaml, none used")
     cps_used = []
+    timed = [g_ for g_ in getattr(builder, "gnss_priors", []) if g_.name not in ("entry", "exit")]
+    if timed:
+        notes.append("control points by time (GNSS factors in the graph): " + ", ".join(
+            f"{g_.name} (t {g_.t_s if g_.t_s is not None else builder.t_kf_s[g_.keyframe]:.1f} s)" for g_ in timed))
     if o.control_points:
         for name, s_cp, p_meas, sigma in chainage_points(builder):
             if not tr.s_m[0] <= s_cp <= tr.s_m[-1]:
