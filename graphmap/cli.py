@@ -41,6 +41,14 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--method", default=DEFAULT_METHOD, choices=METHODS, help=f"default {DEFAULT_METHOD}")
     s.add_argument("--config", help="estimator options YAML (see configs/estimators.yaml)")
 
+    s = sub.add_parser("online", help="replay a run as a live stream through iSAM2 (the operator's view): "
+                       "online.csv logs every incremental estimate and its latency")
+    s.add_argument("run_dir")
+    s.add_argument("--out", required=True, help="output directory (replaced if it exists)")
+    s.add_argument("--realtime", action="store_true", help="replay at the speed of the survey "
+                   "(default: as fast as possible)")
+    s.add_argument("--config", help="estimator options YAML (sections fg, online)")
+
     s = sub.add_parser("compare", help="every method on one run: a table like thesis Table 6.2, and plots")
     s.add_argument("run_dir")
     s.add_argument("--out", required=True)
@@ -79,6 +87,12 @@ def _dispatch(args) -> None:
     elif args.command == "run":
         est = pipeline.run_method(args.run_dir, args.out, args.method, args.config)
         _progress(f"{est.method}: estimated in {est.runtime_s:.2f} s; results in {args.out}")
+    elif args.command == "online":
+        from graphmap.online import format_progress
+
+        est = pipeline.online_replay(args.run_dir, args.out, args.config, args.realtime,
+                                     progress=None if args.quiet else lambda live: _progress(format_progress(live)))
+        _progress(f"{est.method}: final estimate after {est.runtime_s:.2f} s; results in {args.out}")
     elif args.command == "compare":
         comp = pipeline.compare(args.run_dir, args.out, config_path=args.config, progress=_progress)
         print(comp.table_markdown)

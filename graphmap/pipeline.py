@@ -3,7 +3,8 @@ Scripts call these too; the CLI only parses arguments and reports.
 
 Estimator options come from an optional YAML file (``--config``; commented
 example: configs/estimators.yaml) with one section per estimator family:
-``fg`` (graphmap.graph.GraphOptions), ``ekf`` (graphmap.ekf.EkfOptions).
+``fg`` (graphmap.graph.GraphOptions; fg-batch and fg-isam2), ``online``
+(graphmap.online.OnlineOptions; fg-isam2), ``ekf`` (graphmap.ekf.EkfOptions).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 from graphmap.ekf.options import EkfOptions
 from graphmap.evaluate import centreline, comparison_table, metrics
 from graphmap.graph.options import GraphOptions
+from graphmap.online.options import OnlineOptions
 from graphmap.io import atomic_directory, atomic_write_text, load_run, write_run
 from graphmap.outputs import write_method_outputs
 from graphmap.results import TrajectoryEstimate
@@ -28,7 +30,7 @@ from graphmap.yamlconf import read_yaml_file
 
 log = logging.getLogger(__name__)
 
-FG_METHODS = ("fg-batch",)
+FG_METHODS = ("fg-batch", "fg-isam2")
 EKF_METHODS = ("ekf-lc", "ekf-lc-scale", "ekf-tc", "ekf-tc-robust", "ekf-tc-robust-fb")
 METHODS = FG_METHODS + EKF_METHODS
 DEFAULT_METHOD = "fg-batch"
@@ -41,13 +43,14 @@ class EstimatorConfig:
     """Options of every estimator family (defaults when no file is given)."""
 
     fg: GraphOptions = GraphOptions()
+    online: OnlineOptions = OnlineOptions()
     ekf: EkfOptions = EkfOptions()
     source: str | None = None  # the file they came from
 
     def resolved(self) -> dict:
         """Plain dict of every option in force, for the outputs' resolved configuration."""
         return {"source": self.source, "fg": _plain(dataclasses.asdict(self.fg)),
-                "ekf": _plain(dataclasses.asdict(self.ekf))}
+                "online": _plain(dataclasses.asdict(self.online)), "ekf": _plain(dataclasses.asdict(self.ekf))}
 
 
 def _plain(x):
@@ -67,9 +70,11 @@ def load_estimator_config(path: str | Path | None) -> EstimatorConfig:
         return EstimatorConfig()
     root = read_yaml_file(path)
     fg = root.section("fg", required=False)
+    on = root.section("online", required=False)
     ek = root.section("ekf", required=False)
     root.finish()
     return EstimatorConfig(GraphOptions.from_dict(fg.plain() if fg else None, path),
+                           OnlineOptions.from_dict(on.plain() if on else None, path),
                            EkfOptions.from_dict(ek.plain() if ek else None, path), str(path))
 
 
@@ -80,6 +85,10 @@ def estimate(run: Run, method: str = DEFAULT_METHOD, config: EstimatorConfig | N
         from graphmap import graph  # gtsam is imported only when a graph method runs
 
         return graph.estimate(run, config.fg)
+    if method == "fg-isam2":
+        from graphmap import online
+
+        return online.estimate(run, config.online, config.fg)
     if method in EKF_METHODS:
         from graphmap import ekf
 
@@ -131,6 +140,22 @@ def compare(run_dir: str | Path, out_dir: str | Path, methods: tuple[str, ...] =
         atomic_write_text(tmp / "comparison.csv", csv)
         comparison_figures(tmp, run, estimates)
     return Comparison(tuple(estimates), md, csv)
+
+
+def online_replay(run_dir: str | Path, out_dir: str | Path, config_path: str | Path | None = None,
+                  realtime: bool = False, progress=None) -> TrajectoryEstimate:
+    """graphmap online: replay the run as a live stream through iSAM2; OUT_DIR gets
+    online.csv (every incremental estimate and its latency) beside the final
+    estimate's deliverables. ``progress(live)`` is called after every update."""
+    from graphmap import online
+
+    config = load_estimator_config(config_path)
+    run = load_run(run_dir)
+    res = online.live_replay(run, config.online, config.fg, realtime=realtime, progress=progress)
+    with atomic_directory(out_dir) as tmp:
+        write_method_outputs(tmp, run, res.estimate, _resolved(run, res.estimate.method, config))
+        atomic_write_text(tmp / online.ONLINE_CSV, res.csv_text)
+    return res.estimate
 
 
 def simulate_to_dir(config_path: str | Path, out_dir: str | Path, seed: int = 0, ideal: bool = False,

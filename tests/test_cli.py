@@ -52,3 +52,15 @@ def test_bad_run_yaml_exits_2_with_file_and_line(run_dir, tmp_path, capsys):
     err = capsys.readouterr().err
     assert f"run.yaml:{line}:" in err and "wheel_radius_m" in err
     assert not out.exists()  # nothing written half-way
+
+
+def test_online_replay_logs_every_update(run_dir, tmp_path, capsys):
+    out = tmp_path / "online"
+    assert main(["-q", "online", str(run_dir), "--out", str(out)]) == 0
+    lines = (out / "online.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    assert header[:3] == ["t", "keyframe", "chainage"] and "update_ms" in header
+    rows = [dict(zip(header, line.split(","))) for line in lines[1:]]
+    assert len(rows) > 100  # one per keyframe of the 160 s run
+    assert rows[0]["gnss"] == "entry" and rows[-1]["gnss"] == "entry+exit"  # the exit fix arrives at the end
+    assert (out / "centreline.csv").exists() and (out / "report.html").exists()

@@ -21,7 +21,7 @@ def test_example_is_up_to_date_with_the_option_classes():
 
 def test_example_loads_to_the_defaults():
     loaded, default = load_estimator_config(EXAMPLE), EstimatorConfig()
-    for family in ("fg", "ekf"):
+    for family in ("fg", "online", "ekf"):
         for f in dataclasses.fields(getattr(default, family)):
             assert getattr(getattr(loaded, family), f.name) == getattr(getattr(default, family), f.name), f.name
 
