@@ -77,6 +77,11 @@ def _live_error(run, est, lives):
     return t, e, s, exit_
 
 
+def _truth_errors(run, est) -> str:
+    d = est.p_n_m - _truth_at(run, est.frame, est.t_s)
+    return f"{np.hypot(d[:, 0], d[:, 1]).max():.3f} / {np.abs(d[:, 2]).max():.3f}"
+
+
 def _row(label, st, wall, duration, agree):
     return (f"| {label} | {st['n']} | {st['p50']:.1f} | {st['p95']:.1f} | {st['max']:.1f} (t = {st['t_max']:.0f} s) | "
             f"{wall:.1f} s for {duration:.0f} s ({duration / wall:.0f}x) | {1e3 * agree:.2f} mm |")
@@ -126,6 +131,8 @@ def main(argv=None) -> int:
            _row("unknown (given 90 deg off)", st_u, wall_u, duration, agree_u), "",
            f"fg-batch on the same run: {t_batch:.1f} s. Targets: p95 <= 50 ms, max <= 250 ms, replay >= 10x real "
            "time, final within 10 mm of fg-batch.", "",
+           f"Max horizontal / height error against truth [m]: fg-isam2 final {_truth_errors(run, est)}, "
+           f"heading unknown {_truth_errors(run, est_u)}, fg-batch {_truth_errors(run, batch)}.", "",
            "Final estimate notes: " + "; ".join(est.notes), ""]
 
     t, e, s, has_exit = _live_error(run, est, lives)
@@ -189,6 +196,8 @@ def main(argv=None) -> int:
                "|---|---|---|---|---|---|---|",
                _row("coarse alignment (default)", st, wall, duration, agree), "",
                f"fg-batch on the same run: {t_batch:.1f} s." if t_batch is not None else "fg-batch not run.", "",
+               f"Max horizontal / height error against truth [m]: fg-isam2 final {_truth_errors(run, est)}"
+               + (f", fg-batch {_truth_errors(run, batch)}" if t_batch is not None else "") + ".", "",
                "Update time against chainage during the pull (before the exit fix):", "",
                "| chainage [m] | keyframes | median [ms] | p95 [ms] | max [ms] |", "|---|---|---|---|---|"]
         edges = np.arange(0.0, ch[pull].max() + 100.0, 100.0)
