@@ -100,7 +100,7 @@ def test_fg_batch_uses_sections_and_joints_and_gains_in_height(w_run):
     assert "joints (bends as joints, pipe length 6 m)" in notes
     h0, v0, _ = _max_errors(w_run, plain)
     h1, v1, e1 = _max_errors(w_run, est)
-    # measured on this seed (committed simulator): 0.043 / 0.062 m plain, 0.045 / 0.029 m with them
+    # measured on this seed: max h / v 0.043 / 0.062 m plain, 0.043 / 0.019 m with sections and joints
     assert v1 < 0.6 * v0
     assert h1 < h0 + 0.01
     z = np.sqrt(np.mean((e1 / est.sigma_p_n_m) ** 2))

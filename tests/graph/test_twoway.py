@@ -80,7 +80,7 @@ def test_two_way_fuses_both_passes_into_one_centreline():
     z = np.sqrt(np.mean((e / est.sigma_p_n_m) ** 2))
     assert 0.5 < z < 1.5
     e1 = single.p_n_m - np.column_stack([np.interp(single.t_s, t, p[:, i]) for i in range(3)])
-    # measured on this seed: max horizontal 0.060 -> 0.037 m, vertical 0.050 -> 0.029 m
+    # measured on this seed: max horizontal 0.059 -> 0.038 m, vertical 0.050 -> 0.030 m; sigma_h 0.036 -> 0.027 m
     assert np.max(np.hypot(e[:, 0], e[:, 1])) < np.max(np.hypot(e1[:, 0], e1[:, 1]))
     assert np.max(np.abs(e[:, 2])) < np.max(np.abs(e1[:, 2]))
     assert KEY_OFFSET_B > 10 * len(b.imu.t_s) / 100  # pass B's keys cannot collide with A's
