@@ -93,7 +93,11 @@ def pass_track(builder, values: gtsam.Values, cal_key: int, step_s: float = 0.1)
     bg = np.array([b.gyroscope() for b in biases])
     dt = float(np.median(np.diff(builder.run.imu.t_s)))
     t, p, _, R, _ = densify(builder, R_kf, p_kf, v_kf, ba, bg, None, max(1, int(round(step_s / dt))))
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    ds = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    t_mid = 0.5 * (t[1:] + t[:-1])
+    for a, b in builder.stationary_s:  # still: the densified track's jitter is not chainage
+        ds[(t_mid > a) & (t_mid < b)] = 0.0
+    s = np.concatenate([[0.0], np.cumsum(ds)])
     cal = values.atVector(cal_key)
     axis = R_bo_from_mount(float(cal[1]), float(cal[2])) @ np.array([1.0, 0.0, 0.0])
     return PassTrack(builder.t_kf_s, p_kf, R_kf, np.interp(builder.t_kf_s, t, s), t, p, R, s, axis)

@@ -57,3 +57,27 @@ def test_sim_writes_control_points_and_the_builder_ties_them_to_their_instant():
 
     off = graph.make_builder(run, GraphOptions(control_points=False))
     assert {p.name for p in off.gnss_priors} == {"entry", "exit"}
+
+
+def test_a_control_point_by_chainage_is_tied_to_when_the_estimate_passed_it():
+    """A gnss.csv row with a chainage and no time: placed at the instant the first
+    solution's track passed that chainage (the rope mark at 14 m gives the truth)."""
+    from graphmap.rundata import GnssFix
+
+    cfg = dataclasses.replace(load_sim_config(CONFIG), return_pass=False, control_points_every_m=14.0)
+    run = simulate(cfg, seed=6).forward
+    cp = next(f for f in run.gnss if f.name == "cp1")
+    by_chainage = GnssFix("mark14", cp.lat_deg, cp.lon_deg, cp.h_m, cp.sigma_enu_m, t_s=None, chainage_m=14.0)
+    run = dataclasses.replace(run, gnss=tuple(f for f in run.gnss if f.name == "entry" or f.name == "exit")
+                              + (by_chainage,))
+    est = graph.estimate(run, GraphOptions(straight_sections=False, joints=False, marginals=False))
+    note = next(n for n in est.notes if n.startswith("control points by chainage"))
+    t_used = float(note.split("t ")[1].split(" s")[0])
+    t_true = float(np.interp(14.0, run.markers.chainage_m, run.markers.t_s))
+    # measured 0.20 s: 6 cm at 0.3 m/s, the first solution's along-track error there (its
+    # chainage errs by -4.5..+3.6 cm along this run); before still periods were excluded
+    # from the chainage, their jitter added 0.1 s more
+    assert abs(t_used - t_true) < 0.3
+    off = graph.estimate(run, GraphOptions(straight_sections=False, joints=False, control_points=False,
+                                           marginals=False))
+    assert not any("control points" in n for n in off.notes)
