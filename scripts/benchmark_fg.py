@@ -225,6 +225,12 @@ def km_runs(seeds) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _set_out(path) -> Path:
+    global OUT
+    OUT = Path(path)
+    return OUT
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, default=20)
@@ -236,7 +242,9 @@ def main(argv=None):
     ap.add_argument("--km-seeds", type=int, nargs="*", help="run configs/pipe_1km.yaml with these seeds "
                     "(writes fg_speed_1km.md)")
     ap.add_argument("--option", action="append", default=[], help="GraphOptions override key=value")
+    ap.add_argument("--out", default=str(OUT), help="directory for the .md and .png results")
     a = ap.parse_args(argv)
+    _set_out(a.out)
     OUT.mkdir(parents=True, exist_ok=True)
     opts = {}
     for kv in a.option:

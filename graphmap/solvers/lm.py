@@ -33,6 +33,8 @@ class LMSettings:
     relative_error_tol: float = 1e-6  # stop when (e_old - e_new) / e_old falls below
     absolute_error_tol: float = 1e-6  # stop when e_old - e_new falls below
     error_tol: float = 0.0  # stop when the error falls below
+    correction: bool = True  # on a rejected trial, try it plus one more step from it (see optimize)
+    correction_max_error_ratio: float = 4.0  # ... only if the trial's error is below this x the current
 
 
 @dataclass(frozen=True)
@@ -45,6 +47,7 @@ class LMResult:
     final_lambda: float
     converged: bool  # a tolerance was met (not the iteration limit nor lambda_max)
     error_history: tuple[float, ...]
+    corrections: int = 0  # accepted steps that were a rejected trial plus a correction step
 
 
 def _damping_graph(dims: dict[int, int], lam: float) -> gtsam.GaussianFactorGraph:
@@ -69,20 +72,26 @@ def optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, settings:
     initial_error = error
     history = [error]
     lam = s.lambda_initial
-    iterations = linearizations = 0
+    iterations = linearizations = corrections = 0
     converged = False
+    may_correct = s.correction  # until a correction fails (then the valley is not there: save the work)
+
+    def solve(linear, lam_):
+        damped = gtsam.GaussianFactorGraph()
+        damped.push_back(linear)
+        damped.push_back(_damping_graph(dims, lam_))
+        return damped.optimize(ordering)
+
     while linearizations < s.max_iterations:
         lin = graph.linearize(values)
         linearizations += 1
         if ordering is None:
             ordering = gtsam.Ordering.Colamd(gtsam.VariableIndex(lin))
         accepted = False
+        corrected = not may_correct
         while lam <= s.lambda_max:
-            damped = gtsam.GaussianFactorGraph()
-            damped.push_back(lin)
-            damped.push_back(_damping_graph(dims, lam))
             try:
-                delta = damped.optimize(ordering)
+                delta = solve(lin, lam)
             except RuntimeError as exc:  # IndeterminantLinearSystem: damp harder
                 log.debug("lambda %.1e: linear solve failed (%s)", lam, exc)
                 lam *= s.lambda_factor
@@ -92,6 +101,33 @@ def optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, settings:
             if np.isfinite(new_error) and new_error < error:
                 accepted = True
                 break
+            if not corrected:
+                # Second-order correction: along a weakly observed, curved valley (a long run's
+                # heading-drift mode) the Gauss-Newton step points the right way but lands beside
+                # the valley floor, and damping only shortens it (1 km run: LM crawled 0.002 per
+                # iteration 15 m from the minimum, whose error was 0.3 lower). So, once per
+                # linearisation: the undamped step (lambda_min), then one step from there at lambda.
+                corrected = True
+                error_c = float("inf")
+                attempted = False
+                try:
+                    trial_g = values.retract(solve(lin, s.lambda_min)) if lam > s.lambda_min else trial
+                    error_g = graph.error(trial_g) if lam > s.lambda_min else new_error
+                    if np.isfinite(error_g) and error_g < s.correction_max_error_ratio * error:
+                        attempted = True
+                        lin_t = graph.linearize(trial_g)
+                        linearizations += 1
+                        trial_c = trial_g.retract(solve(lin_t, lam))
+                        error_c = graph.error(trial_c)
+                except RuntimeError:
+                    pass
+                log.debug("LM: trial at lambda %.1e rejected (%.6g), corrected %.6g", lam, new_error, error_c)
+                if np.isfinite(error_c) and error_c < error:
+                    trial, new_error = trial_c, error_c
+                    accepted = True
+                    corrections += 1
+                    break
+                may_correct = not attempted
             lam *= s.lambda_factor
         if not accepted:
             log.info("LM: no step lowers the error at lambda %.1e; stopping", lam)
@@ -106,6 +142,7 @@ def optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, settings:
                 or decrease < s.relative_error_tol * error_old):
             converged = True
             break
-    log.info("LM: %d iterations, %d linearisations, error %.6g -> %.6g", iterations, linearizations,
-             initial_error, error)
-    return LMResult(values, iterations, linearizations, initial_error, error, lam, converged, tuple(history))
+    log.info("LM: %d iterations (%d corrected), %d linearisations, error %.6g -> %.6g", iterations, corrections,
+             linearizations, initial_error, error)
+    return LMResult(values, iterations, linearizations, initial_error, error, lam, converged, tuple(history),
+                    corrections)
