@@ -35,8 +35,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--ideal", action="store_true", help="turn every sensor error off")
     s.add_argument("--overwrite", action="store_true", help="replace an existing run directory")
 
-    s = sub.add_parser("run", help="estimate the centreline of one run")
-    s.add_argument("run_dir", help="run directory")
+    s = sub.add_parser("run", help="estimate the centreline of one run (or of two passes, A->B and B->A)")
+    s.add_argument("run_dir", nargs="+", metavar="RUN_DIR",
+                   help="run directory; a second one (the return pass) is fused with the first (fg-batch)")
     s.add_argument("--out", required=True, help="output directory (replaced if it exists)")
     s.add_argument("--method", default=DEFAULT_METHOD, choices=METHODS, help=f"default {DEFAULT_METHOD}")
     s.add_argument("--config", help="estimator options YAML (see configs/estimators.yaml)")
@@ -109,7 +110,12 @@ def _dispatch(args) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.command == "run" and len(args.run_dir) > 2:
+        parser.error("run: give one run directory, or two (the A->B pass and the B->A pass back)")
+    if args.command == "run" and len(args.run_dir) == 2 and args.method != "fg-batch":
+        parser.error(f"run: two passes are fused by fg-batch only, not {args.method}")
     level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     try:

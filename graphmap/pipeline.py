@@ -101,13 +101,27 @@ def _resolved(run: Run, method: str, config: EstimatorConfig) -> dict:
             "estimators": config.resolved()}
 
 
-def run_method(run_dir: str | Path, out_dir: str | Path, method: str = DEFAULT_METHOD,
+def run_method(run_dir: str | Path | list, out_dir: str | Path, method: str = DEFAULT_METHOD,
                config_path: str | Path | None = None) -> TrajectoryEstimate:
-    """graphmap run: load, estimate, write every deliverable to out_dir (atomically)."""
+    """graphmap run: load, estimate, write every deliverable to out_dir (atomically).
+
+    Two run directories (an A -> B pass and the B -> A pass back) are solved in one
+    graph (``graphmap.graph.twoway``, method fg-batch only); the centreline is on the
+    first pass's clock and is evaluated against its truth."""
+    run_dirs = [run_dir] if isinstance(run_dir, (str, Path)) else list(run_dir)
+    if not 1 <= len(run_dirs) <= 2:
+        raise ValueError("give one run directory, or two (both passes of a two-way survey)")
+    if len(run_dirs) == 2 and method != "fg-batch":
+        raise ValueError(f"two passes are fused by fg-batch only, not {method!r}")
     config = load_estimator_config(config_path)
-    run = load_run(run_dir)
-    est = estimate(run, method, config)
-    write_method_outputs(out_dir, run, est, _resolved(run, method, config))
+    runs = [load_run(d) for d in run_dirs]
+    if len(runs) == 2:
+        from graphmap.graph.twoway import estimate_two_way
+
+        est = estimate_two_way(runs[0], runs[1], config.fg)
+    else:
+        est = estimate(runs[0], method, config)
+    write_method_outputs(out_dir, runs[0], est, _resolved(runs[0], est.method, config))
     return est
 
 

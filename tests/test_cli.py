@@ -64,3 +64,17 @@ def test_online_replay_logs_every_update(run_dir, tmp_path, capsys):
     assert len(rows) > 100  # one per keyframe of the 160 s run
     assert rows[0]["gnss"] == "entry" and rows[-1]["gnss"] == "entry+exit"  # the exit fix arrives at the end
     assert (out / "centreline.csv").exists() and (out / "report.html").exists()
+
+
+def test_run_two_passes_in_one_graph(run_dir, tmp_path):
+    out = tmp_path / "two"
+    assert main(["-q", "run", str(run_dir), str(run_dir.with_name("run-return")), "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["method"] == "fg-batch-two-way"
+    assert m["trajectory"]["max_horizontal_m"] < 0.3
+
+
+def test_two_passes_need_fg_batch(run_dir, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["run", str(run_dir), str(run_dir), "--method", "ekf-lc", "--out", str(tmp_path / "x")])
+    assert exc.value.code == 2 and "fg-batch only" in capsys.readouterr().err
