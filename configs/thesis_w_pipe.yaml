@@ -79,3 +79,4 @@ declare_stationary: true        # write the still windows into run.yaml (else es
 control_points_every_m: null    # surveyed control points along the pipe every this many metres of chainage
                                 # (ends excluded): gnss.csv rows cp1, cp2, ... with the time t the IMU passed
                                 # them and the gnss sigma_enu_m; null: entry and exit only
+pipe_section_m: 6.0             # the pipes are 6 m lengths: written to run.yaml (joint checkpoints); null if unknown

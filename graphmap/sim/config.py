@@ -79,6 +79,7 @@ class SimConfig:
     truth_spacing_m: float
     declare_stationary: bool
     control_points_every_m: float | None = None  # surveyed points along the pipe (gnss.csv rows with t)
+    pipe_section_m: float | None = None  # length of the straight pipes, written to run.yaml when known
 
     def with_length_scaled(self, factor: float) -> "SimConfig":
         """The same pipe with every piece's length multiplied (e.g. a 1 km version)."""
@@ -198,8 +199,9 @@ def _parse(root: Section) -> SimConfig:
     truth_spacing = root.number("truth_spacing_m", 0.1, positive=True)
     declare = root.take("declare_stationary", True, kind=bool)
     control_every = root.number("control_points_every_m", None, positive=True)
+    section_m = root.number("pipe_section_m", None, positive=True)
     root.finish()
 
     return SimConfig(name, lat, lon, h, heading, pitch, tuple(pieces), still_start, still_end, speed,
                      imu_rate, odo_rate, osc_a, osc_hz, jerks, jerk_v, jerk_w, roll0, roll_drift, roll_wobble,
-                     return_pass, imu, odometer, gnss, crs, marker_spacing, truth_spacing, declare, control_every)
+                     return_pass, imu, odometer, gnss, crs, marker_spacing, truth_spacing, declare, control_every, section_m)
