@@ -1,7 +1,8 @@
 #!/usr/bin/env python
 """Regenerate sample_runs/thesis-w-pipe/: the reference experiment simulated with a
 fixed seed (A->B with the 6 s slip, and the return pass B->A), and the output of
-`graphmap compare` on each pass, so a reader sees results without running anything.
+`graphmap compare` on each pass, and both passes fused in one graph (`graphmap run
+A B`, in two-way/), so a reader sees results without running anything.
 
     python scripts/make_sample_runs.py [--seed 1]
 """
@@ -12,7 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from graphmap.pipeline import compare, simulate_to_dir
+from graphmap.pipeline import compare, run_method, simulate_to_dir
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -35,6 +36,8 @@ def main() -> int:
     for run_dir, name in ((runs[0], "compare-a-to-b"), (back, "compare-b-to-a")):
         comp = compare(run_dir, out / name, progress=lambda m: print(m, file=sys.stderr))
         print(f"## {name}\n\n{comp.table_markdown}")
+    est = run_method([runs[0], back], out / "two-way")
+    print(f"two-way: {est.method} in {est.runtime_s:.1f} s", file=sys.stderr)
     return 0
 
 
