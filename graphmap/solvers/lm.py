@@ -34,7 +34,9 @@ class LMSettings:
     absolute_error_tol: float = 1e-6  # stop when e_old - e_new falls below
     error_tol: float = 0.0  # stop when the error falls below
     correction: bool = True  # on a rejected trial, try it plus one more step from it (see optimize)
-    correction_max_error_ratio: float = 4.0  # ... only if the trial's error is below this x the current
+    correction_max_error_ratio: float = 1e3  # ... only if the undamped trial's error is below this x the current
+    correction_max_failures: int = 3  # ... and not after this many corrections that did not lower the error
+    correction_steps: int = 4  # Gauss-Newton steps of a correction (error may rise between them)
 
 
 @dataclass(frozen=True)
@@ -74,7 +76,7 @@ def optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, settings:
     lam = s.lambda_initial
     iterations = linearizations = corrections = 0
     converged = False
-    may_correct = s.correction  # until a correction fails (then the valley is not there: save the work)
+    failed_corrections = 0  # corrections are given up after correction_max_failures (save the work)
 
     def solve(linear, lam_):
         damped = gtsam.GaussianFactorGraph()
@@ -88,7 +90,7 @@ def optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, settings:
         if ordering is None:
             ordering = gtsam.Ordering.Colamd(gtsam.VariableIndex(lin))
         accepted = False
-        corrected = not may_correct
+        corrected = not s.correction or failed_corrections >= s.correction_max_failures
         while lam <= s.lambda_max:
             try:
                 delta = solve(lin, lam)
@@ -106,7 +108,9 @@ def optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, settings:
                 # heading-drift mode) the Gauss-Newton step points the right way but lands beside
                 # the valley floor, and damping only shortens it (1 km run: LM crawled 0.002 per
                 # iteration 15 m from the minimum, whose error was 0.3 lower). So, once per
-                # linearisation: the undamped step (lambda_min), then one step from there at lambda.
+                # linearisation: the undamped step (lambda_min), then up to correction_steps
+                # Gauss-Newton steps from there, the error allowed to rise in between (1 km, seed
+                # 4: 1549.3 -> 3.4e5 -> 3016 -> 1547.9); the best point is taken if it is lower.
                 corrected = True
                 error_c = float("inf")
                 attempted = False
@@ -115,10 +119,18 @@ def optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, settings:
                     error_g = graph.error(trial_g) if lam > s.lambda_min else new_error
                     if np.isfinite(error_g) and error_g < s.correction_max_error_ratio * error:
                         attempted = True
-                        lin_t = graph.linearize(trial_g)
-                        linearizations += 1
-                        trial_c = trial_g.retract(solve(lin_t, lam))
-                        error_c = graph.error(trial_c)
+                        cur, error_cur = trial_g, error_g
+                        for _ in range(s.correction_steps):  # Gauss-Newton, not monotone
+                            lin_t = graph.linearize(cur)
+                            linearizations += 1
+                            cur = cur.retract(solve(lin_t, s.lambda_min))
+                            error_prev, error_cur = error_cur, graph.error(cur)
+                            if not np.isfinite(error_cur):
+                                break
+                            if error_cur < error_c:
+                                trial_c, error_c = cur, error_cur
+                            if error_cur < error and error_prev - error_cur < s.absolute_error_tol:
+                                break
                 except RuntimeError:
                     pass
                 log.debug("LM: trial at lambda %.1e rejected (%.6g), corrected %.6g", lam, new_error, error_c)
@@ -127,7 +139,7 @@ def optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, settings:
                     accepted = True
                     corrections += 1
                     break
-                may_correct = not attempted
+                failed_corrections += attempted
             lam *= s.lambda_factor
         if not accepted:
             log.info("LM: no step lowers the error at lambda %.1e; stopping", lam)

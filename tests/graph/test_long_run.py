@@ -35,23 +35,22 @@ def test_correction_step_shortcuts_a_curved_valley():
     graph, initial = _valley()
     tight = dict(max_iterations=200, relative_error_tol=1e-12, absolute_error_tol=1e-14)
     plain = optimize(graph, initial, LMSettings(correction=False, **tight))
-    # the ratio guard off: the undamped step here lands far up the valley wall
-    corr = optimize(graph, initial, LMSettings(correction=True, correction_max_error_ratio=1e9, **tight))
+    corr = optimize(graph, initial, LMSettings(correction=True, **tight))
     for r in (plain, corr):
         assert r.converged
         np.testing.assert_allclose(r.values.atVector(0), [1.0, 1.0], atol=1e-8)
         assert all(b < a for a, b in zip(r.error_history, r.error_history[1:]))  # accepted steps only
     assert plain.corrections == 0 and plain.linearizations == 27  # measured
-    assert corr.corrections >= 1 and corr.linearizations <= 6  # measured: 5 (4 steps, one corrected)
+    assert corr.corrections >= 1 and corr.linearizations <= 6  # measured: 4 (2 steps, one corrected)
 
 
 def test_correction_guard_leaves_a_steep_overshoot_to_damping():
-    """With the default guard (undamped trial under 4x the error) the valley above is solved as
-    plain LM solves it: same iterations and answer, no extra linearisation."""
+    """With the guard below the undamped trials' overshoot the valley above is solved as plain LM
+    solves it: same steps, no extra linearisation."""
     graph, initial = _valley()
     tight = dict(max_iterations=200, relative_error_tol=1e-12, absolute_error_tol=1e-14)
     plain = optimize(graph, initial, LMSettings(correction=False, **tight))
-    default = optimize(graph, initial, LMSettings(**tight))
+    default = optimize(graph, initial, LMSettings(correction_max_error_ratio=1.0, **tight))
     assert default.linearizations == plain.linearizations
     assert default.error_history == plain.error_history
 
