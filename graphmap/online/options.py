@@ -56,8 +56,14 @@ class OnlineOptions:
     velocity, no-motion and the bias random walk give information 1e6..1e10 beside a
     heading known to degrees; a failed Cholesky update is retried once with iSAM2
     rebuilt on QR)."""
-    wildfire_threshold: float = 1e-3
-    """Gauss-Newton wildfire threshold of the partial back-substitution."""
+    wildfire_threshold: float = 1.0
+    """Gauss-Newton wildfire threshold of the partial back-substitution: below it a change of a
+    separator's delta is not propagated to the cliques beneath. The live view needs only the
+    newest keyframes (in the re-eliminated top of the tree); the final estimate back-substitutes
+    in full. Until the exit fix every update turns the whole plan by a little (heading drift),
+    so at 1e-3 each update back-substituted the whole pass: the median update grew with
+    chainage (0.3-scaled 1 km pipe, seed 1: 9 -> 33 ms over 300 m; with 1.0 or more: 5 -> 15 ms,
+    the final estimate unchanged)."""
 
     slip_gate_sigma: float = 5.0
     """A new odometer increment whose misfit to the IMU prediction is within this many
