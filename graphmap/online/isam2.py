@@ -467,8 +467,12 @@ class OnlineSmoother:
         p.setFactorization(factorization)
         p.setOptimizationParams(gtsam.ISAM2GaussNewtonParams(o.wildfire_threshold))
         self._factorization = factorization
-        self._theta = None
-        return gtsam.ISAM2(p)
+        isam = gtsam.ISAM2(p)
+        # the linearisation point is a member of the ISAM2 object: holding its Python wrapper from
+        # the start makes the CustomFactor callbacks of the first update (a rebuild's batch
+        # elimination) receive it by reference too, not a copy of every variable per callback
+        self._theta = isam.getLinearizationPoint()
+        return isam
 
     # --- iSAM2 updates ------------------------------------------------------------------------
     def _isam_update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
