@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from graphmap.ekf.options import EkfOptions
-from graphmap.evaluate import centreline, comparison_table, metrics
+from graphmap.evaluate import comparison_table, metrics
 from graphmap.graph.options import GraphOptions
 from graphmap.online.options import OnlineOptions
 from graphmap.io import atomic_directory, atomic_write_text, load_run, write_run

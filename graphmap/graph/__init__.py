@@ -19,7 +19,7 @@ import logging
 import time
 
 import numpy as np
-from gtsam.symbol_shorthand import B, Q, V, X
+from gtsam.symbol_shorthand import Q
 
 from graphmap import alignment as _alignment
 from graphmap.graph.builder import CAL_KEY, GraphBuilder, kernel_weight
@@ -84,19 +84,29 @@ def estimate(run: Run, options: GraphOptions | None = None) -> TrajectoryEstimat
     if _pipe.wanted(o):  # straight sections, joints, chainage control points (a second solve)
         graph, sol, pipe_notes, _ = _pipe.refine(builder, graph, sol, o, CAL_KEY)
         notes.extend(pipe_notes)
+    return trajectory_from_solution(builder, graph, sol, o, notes, t_start)
+
+
+def trajectory_from_solution(builder: GraphBuilder, graph, sol, o: GraphOptions, notes: list[str],
+                             t_start: float, method: str = METHOD) -> TrajectoryEstimate:
+    """The TrajectoryEstimate of ``builder``'s pass in a solved graph: keyframe states,
+    position marginals, calibration, robust weights, densified to the output interval
+    with the IMU. ``t_start`` (perf_counter) dates the runtime."""
+    Xk, Vk, Bk = _pipe.keys_of(builder)
     K = builder.n_keyframes
-    R_kf = np.array([sol.atPose3(X(k)).rotation().matrix() for k in range(K)])
-    p_kf = np.array([sol.atPose3(X(k)).translation() for k in range(K)])
-    v_kf = np.array([sol.atVector(V(k)) for k in range(K)])
-    biases = [sol.atConstantBias(B(k)) for k in range(K)]
+    R_kf = np.array([sol.atPose3(Xk(k)).rotation().matrix() for k in range(K)])
+    p_kf = np.array([sol.atPose3(Xk(k)).translation() for k in range(K)])
+    v_kf = np.array([sol.atVector(Vk(k)) for k in range(K)])
+    biases = [sol.atConstantBias(Bk(k)) for k in range(K)]
     ba = np.array([b.accelerometer() for b in biases])
     bg = np.array([b.gyroscope() for b in biases])
     cal = sol.atVector(CAL_KEY)
+    notes = list(notes)
 
     sigma_kf = None
     cal_sigma = (None, None, None)
     if o.marginals:
-        m = position_marginals(graph, sol, [X(k) for k in range(K)], [CAL_KEY])
+        m = position_marginals(graph, sol, [Xk(k) for k in range(K)], [CAL_KEY])
         sigma_kf = np.sqrt(np.maximum(np.diagonal(m.cov_p_n_m2, axis1=1, axis2=2), 0.0))
         cal_sigma = tuple(float(s) for s in np.sqrt(np.diag(m.cov_other[CAL_KEY])))
 
@@ -107,14 +117,13 @@ def estimate(run: Run, options: GraphOptions | None = None) -> TrajectoryEstimat
     if rejected:
         notes.append(f"{rejected} odometer increment(s) down-weighted below 0.5 (slip?)")
 
-    dt_imu = float(np.median(np.diff(run.imu.t_s)))
+    dt_imu = float(np.median(np.diff(builder.run.imu.t_s)))
     step = max(1, int(round(o.output_interval_s / dt_imu)))
     t_out, p_out, v_out, R_out, s_out = densify(builder, R_kf, p_kf, v_kf, ba, bg, sigma_kf, step)
     notes.append("position sigma between keyframes interpolated linearly")
-    runtime = time.perf_counter() - t_start
     return TrajectoryEstimate(
-        method=METHOD, frame=builder.frame, t_s=t_out, p_n_m=p_out, v_n_m_per_s=v_out, R_nb=R_out,
+        method=method, frame=builder.frame, t_s=t_out, p_n_m=p_out, v_n_m_per_s=v_out, R_nb=R_out,
         sigma_p_n_m=s_out,
         calibration=OdometerCalibration(float(cal[0]), float(cal[1]), float(cal[2]), *cal_sigma),
         robust_weights=RobustWeights(t_mid, w),
-        stationary_s=builder.stationary_s, runtime_s=runtime, notes=tuple(notes))
+        stationary_s=builder.stationary_s, runtime_s=time.perf_counter() - t_start, notes=tuple(notes))

@@ -257,7 +257,6 @@ class GraphBuilder:
     def _preintegrate(self, R_start: np.ndarray, gyro_bias: np.ndarray, accel_bias: np.ndarray,
                       keep_track: bool = False):
         rows, valid, dt, n, K1 = self._blocks
-        imu = self.run.imu
         omega_ie_b = np.einsum("kji,j->ki", R_start, self.omega_ie_n)  # R^T omega_ie_n
         omega = self.omega_hold_b[rows] - (gyro_bias + omega_ie_b)[:, None, :]
         omega = np.where(valid[..., None], omega, 0.0)

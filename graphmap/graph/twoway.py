@@ -34,15 +34,13 @@ import time
 import gtsam
 import numpy as np
 from graphmap.factors.straightness import perpendicular_basis, point_on_line_factor
-from graphmap.graph import make_builder
+from graphmap.graph import make_builder, trajectory_from_solution
 from graphmap.graph import pipefactors as _pipe
-from graphmap.graph.builder import CAL_KEY, GraphBuilder, kernel_weight
-from graphmap.graph.densify import densify
+from graphmap.graph.builder import CAL_KEY, GraphBuilder
 from graphmap.graph.options import GraphOptions
-from graphmap.results import OdometerCalibration, RobustWeights, TrajectoryEstimate
+from graphmap.results import TrajectoryEstimate
 from graphmap.rundata import Run
 from graphmap.solvers.lm import optimize
-from graphmap.solvers.marginals import position_marginals
 
 log = logging.getLogger(__name__)
 
@@ -183,31 +181,4 @@ def _value(values: gtsam.Values, key: int):
 
 def _pass_estimate(builder: GraphBuilder, graph, sol, o: GraphOptions, notes, t_start) -> TrajectoryEstimate:
     """TrajectoryEstimate of ``builder``'s pass from a (joint) solution."""
-    Xk, Vk, Bk = _pipe.keys_of(builder)
-    K = builder.n_keyframes
-    R_kf = np.array([sol.atPose3(Xk(k)).rotation().matrix() for k in range(K)])
-    p_kf = np.array([sol.atPose3(Xk(k)).translation() for k in range(K)])
-    v_kf = np.array([sol.atVector(Vk(k)) for k in range(K)])
-    biases = [sol.atConstantBias(Bk(k)) for k in range(K)]
-    ba = np.array([b.accelerometer() for b in biases])
-    bg = np.array([b.gyroscope() for b in biases])
-    cal = sol.atVector(CAL_KEY)
-    sigma_kf = None
-    cal_sigma = (None, None, None)
-    if o.marginals:
-        m = position_marginals(graph, sol, [Xk(k) for k in range(K)], [CAL_KEY])
-        sigma_kf = np.sqrt(np.maximum(np.diagonal(m.cov_p_n_m2, axis1=1, axis2=2), 0.0))
-        cal_sigma = tuple(float(s) for s in np.sqrt(np.diag(m.cov_other[CAL_KEY])))
-    r = builder.distance_residuals(sol)
-    w = kernel_weight(o.odometer_kernel, o.odometer_kernel_threshold, r)
-    t_mid = 0.5 * (builder.t_kf_s[:-1] + builder.t_kf_s[1:])
-    dt_imu = float(np.median(np.diff(builder.run.imu.t_s)))
-    step = max(1, int(round(o.output_interval_s / dt_imu)))
-    t_out, p_out, v_out, R_out, s_out = densify(builder, R_kf, p_kf, v_kf, ba, bg, sigma_kf, step)
-    notes = list(notes) + ["position sigma between keyframes interpolated linearly"]
-    return TrajectoryEstimate(
-        method=METHOD, frame=builder.frame, t_s=t_out, p_n_m=p_out, v_n_m_per_s=v_out, R_nb=R_out,
-        sigma_p_n_m=s_out,
-        calibration=OdometerCalibration(float(cal[0]), float(cal[1]), float(cal[2]), *cal_sigma),
-        robust_weights=RobustWeights(t_mid, w), stationary_s=builder.stationary_s,
-        runtime_s=time.perf_counter() - t_start, notes=tuple(notes))
+    return trajectory_from_solution(builder, graph, sol, o, notes, t_start, METHOD)

@@ -361,10 +361,6 @@ class OnlineSmoother:
         self._od_cursor = i
         return self._od_count[i]
 
-    def _block(self, i0: int, i1: int):
-        return self.builder.hold(np.asarray(self._t[i0:i1 + 1]), np.asarray(self._omega[i0:i1 + 1]),
-                                 np.asarray(self._f[i0:i1 + 1]))
-
     def _process(self, idx: int) -> LiveEstimate | None:
         """Keyframe at IMU sample ``idx`` (its time has passed)."""
         t0 = time.perf_counter()
