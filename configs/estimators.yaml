@@ -211,8 +211,17 @@ online:
   # heading known to degrees; a failed Cholesky update is retried once with iSAM2
   # rebuilt on QR).
   factorization: QR
-  # Gauss-Newton wildfire threshold of the partial back-substitution.
-  wildfire_threshold: 0.001
+  # Gauss-Newton wildfire threshold of the partial back-substitution: below it a change
+  # of a separator's delta is not propagated to the cliques beneath. The live view needs
+  # only the newest keyframes (in the re-eliminated top of the tree); the final estimate
+  # back-substitutes in full. Until the exit fix every update turns the whole plan by a
+  # little (heading drift), so at 1e-3 each update back-substituted the whole pass.
+  # Measured (seed 1, final estimate identical): 0.3-scaled 1 km pipe median update 9 ->
+  # 33 ms over 300 m at 1e-3, 5 -> 15 ms at 1.0 (a busy machine: indicative); on the
+  # full 1 km the growth with chainage stays (4.9 -> 117 ms per 100 m): it comes from
+  # the re-eliminated top of the tree, which grows between full re-eliminations
+  # (sample_runs/benchmarks/online_benchmark.md).
+  wildfire_threshold: 1.0
   # A new odometer increment whose misfit to the IMU prediction is within this many
   # predicted sigmas (newest velocity, jitter, pulse) starts with its pulse fraction
   # fitted to it (the factor enters with full weight); beyond it (a slip) it starts with
