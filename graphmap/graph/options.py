@@ -22,9 +22,10 @@ class GraphOptions:
     keyframe_interval_s: float = 1.0
     """Time between keyframes (rounded to whole IMU samples). Each keyframe carries
     pose, velocity and IMU bias; IMU and odometer factors span one interval.
-    Measured (6 seeds, sample_runs/benchmarks/fg_keyframes.md): median max error
-    horizontal / vertical 0.051 / 0.026 m at 0.5 s, 0.057 / 0.039 m at 1 s,
-    0.077 / 0.066 m at 2 s; 1 s is the default for speed (half the factors)."""
+    Measured (6 seeds with the slip, default pipe factors, sample_runs/benchmarks/
+    fg_keyframes.md): median max error horizontal / vertical 0.029 / 0.020 m at 0.5 s
+    (estimate 2.5 s), 0.035 / 0.020 m at 1 s (1.4 s), 0.048 / 0.022 m at 2 s (0.8 s);
+    1 s is the default: within 6 mm of 0.5 s at half the work."""
     output_interval_s: float = 0.01
     """Spacing of the output epochs; 0.01 = every IMU sample at 100 Hz. Between
     keyframes the state is predicted with the IMU from the keyframe before."""
