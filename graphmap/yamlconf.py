@@ -7,7 +7,7 @@ bad value is reported as ``file:line: what is wrong``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -156,3 +156,59 @@ def read_yaml_file(path: str | Path) -> Section:
     except OSError as exc:
         raise InputError(p, None, f"cannot read: {exc.strerror}") from None
     return read_yaml(text, p)
+
+
+def options_from_mapping(cls, d: dict | None, path: str | Path | None, what: str):
+    """Build the frozen options dataclass ``cls`` from a config mapping whose keys are
+    its field names: unknown keys, and values whose type does not match the field's
+    default (bool, int, float, str; None allowed where the default is None), raise
+    ``InputError`` naming ``path``; so do the class's own checks (ValueError)."""
+    d = dict(d or {})
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(d) - known)
+    if unknown:
+        raise InputError(path, None, f"unknown {what} option(s): {', '.join(unknown)}"
+                         f" (known: {', '.join(sorted(known))})")
+    kwargs = {}
+    for key, value in d.items():
+        default = getattr(cls, key)
+        try:
+            kwargs[key] = _option_value(default, value)
+        except TypeError as exc:
+            raise InputError(path, None, f"{what} option {key}: {value!r}: {exc}") from None
+    try:
+        return cls(**kwargs)
+    except ValueError as exc:
+        raise InputError(path, None, str(exc)) from None
+
+
+def _option_value(default: Any, value: Any) -> Any:
+    if value is None and default is None:
+        return None
+    if isinstance(value, str) and not isinstance(default, (bool, str)) and _is_float_text(value):
+        value = float(value)  # PyYAML (YAML 1.1) reads 1e-08, without a dot, as text
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise TypeError("expected true or false")
+        return value
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if isinstance(default, int):
+        if not number or int(value) != value:
+            raise TypeError("expected an integer")
+        return int(value)
+    if isinstance(default, float) or default is None:
+        if not number:
+            raise TypeError("expected a number")
+        return float(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise TypeError("expected a string")
+    return value
+
+
+def _is_float_text(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True

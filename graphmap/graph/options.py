@@ -5,10 +5,10 @@ and rejects unknown keys."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
-from graphmap.errors import InputError
+from graphmap.yamlconf import options_from_mapping
 from graphmap.solvers.lm import LMSettings
 
 KERNELS = ("none", "huber", "tukey")
@@ -227,35 +227,4 @@ class GraphOptions:
     def from_dict(cls, d: dict | None, path: str | Path | None = None) -> "GraphOptions":
         """Options from a mapping (e.g. the ``fg`` section of a config file). Unknown keys
         and ill-typed values raise ``InputError`` naming ``path``."""
-        d = dict(d or {})
-        known = {f.name: f for f in fields(cls)}
-        unknown = sorted(set(d) - set(known))
-        if unknown:
-            raise InputError(path, None, f"unknown factor-graph option(s): {', '.join(unknown)}"
-                             f" (known: {', '.join(sorted(known))})")
-        kwargs = {}
-        for key, value in d.items():
-            default = getattr(cls, key)
-            try:
-                if isinstance(default, bool):
-                    if not isinstance(value, bool):
-                        raise TypeError("expected true or false")
-                elif isinstance(default, int):
-                    if isinstance(value, bool) or int(value) != value:
-                        raise TypeError("expected an integer")
-                    value = int(value)
-                elif isinstance(default, float) or default is None:
-                    if value is not None:
-                        if isinstance(value, bool):
-                            raise TypeError("expected a number")
-                        value = float(value)
-                elif isinstance(default, str):
-                    if not isinstance(value, str):
-                        raise TypeError("expected a string")
-            except (TypeError, ValueError) as exc:
-                raise InputError(path, None, f"option {key}: {value!r}: {exc}") from None
-            kwargs[key] = value
-        try:
-            return cls(**kwargs)
-        except ValueError as exc:
-            raise InputError(path, None, str(exc)) from None
+        return options_from_mapping(cls, d, path, "factor-graph")

@@ -5,10 +5,10 @@ the run streams in. ``OnlineOptions.from_dict`` rejects unknown keys."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
-from graphmap.errors import InputError
+from graphmap.yamlconf import options_from_mapping
 
 HEADINGS = ("alignment", "given")
 FACTORIZATIONS = ("CHOLESKY", "QR")
@@ -158,34 +158,4 @@ class OnlineOptions:
     def from_dict(cls, d: dict | None, path: str | Path | None = None) -> "OnlineOptions":
         """Options from a mapping (e.g. the ``online`` section of a config file). Unknown
         keys and ill-typed values raise ``InputError`` naming ``path``."""
-        d = dict(d or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise InputError(path, None, f"unknown online option(s): {', '.join(unknown)}"
-                             f" (known: {', '.join(sorted(known))})")
-        kwargs = {}
-        for key, value in d.items():
-            default = getattr(cls, key)
-            try:
-                if isinstance(default, bool):
-                    if not isinstance(value, bool):
-                        raise TypeError("expected true or false")
-                elif isinstance(default, int):
-                    if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
-                        raise TypeError("expected an integer")
-                    value = int(value)
-                elif isinstance(default, float):
-                    if isinstance(value, bool) or not isinstance(value, (int, float)):
-                        raise TypeError("expected a number")
-                    value = float(value)
-                elif isinstance(default, str):
-                    if not isinstance(value, str):
-                        raise TypeError("expected a string")
-            except TypeError as exc:
-                raise InputError(path, None, f"online option {key}: {value!r}: {exc}") from None
-            kwargs[key] = value
-        try:
-            return cls(**kwargs)
-        except ValueError as exc:
-            raise InputError(path, None, str(exc)) from None
+        return options_from_mapping(cls, d, path, "online")
