@@ -19,7 +19,6 @@ import logging
 import time
 
 import numpy as np
-from gtsam.symbol_shorthand import Q
 
 from graphmap import alignment as _alignment
 from graphmap.graph.builder import CAL_KEY, GraphBuilder, kernel_weight
@@ -61,6 +60,15 @@ def estimate(run: Run, options: GraphOptions | None = None) -> TrajectoryEstimat
     t_start = time.perf_counter()
     o = options or GraphOptions()
     builder = make_builder(run, o)
+    graph, sol, notes, _ = solve_pass(builder, o)
+    return trajectory_from_solution(builder, graph, sol, o, notes, t_start)
+
+
+def solve_pass(builder: GraphBuilder, o: GraphOptions):
+    """The staged solve of one pass: the warm-start stages, the final stage started from
+    them (quantisation states guessed from the last), then the pipe factors (straight
+    sections, joints, chainage control points) when enabled. Returns (final graph,
+    solution, notes, PipeFactors or None)."""
     lm = o.lm_settings(builder.n_keyframes)
     notes = []
     values = None
@@ -75,16 +83,18 @@ def estimate(run: Run, options: GraphOptions | None = None) -> TrajectoryEstimat
     graph, v_init = builder.build(final)
     if values is not None and final.quantisation == "state":
         q = builder.quantisation_guess(values, stage)
+        Qk = builder.keys()[3]
         for k in range(builder.n_keyframes):
-            values.insert(Q(k), np.array([q[k]]))
+            values.insert(Qk(k), np.array([q[k]]))
     res = optimize(graph, values if values is not None else v_init, lm)
     notes.append(f"final ({final.kernel}, quantisation {final.quantisation}): {res.iterations} LM iterations, "
                  f"error {res.initial_error:.4g} -> {res.final_error:.4g}{'' if res.converged else ' (not converged)'}")
     sol = res.values
-    if _pipe.wanted(o):  # straight sections, joints, chainage control points (a second solve)
-        graph, sol, pipe_notes, _ = _pipe.refine(builder, graph, sol, o, CAL_KEY)
+    pf = None
+    if _pipe.wanted(o):
+        graph, sol, pipe_notes, pf = _pipe.refine(builder, graph, sol, o, CAL_KEY)
         notes.extend(pipe_notes)
-    return trajectory_from_solution(builder, graph, sol, o, notes, t_start)
+    return graph, sol, notes, pf
 
 
 def trajectory_from_solution(builder: GraphBuilder, graph, sol, o: GraphOptions, notes: list[str],

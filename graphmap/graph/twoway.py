@@ -34,7 +34,7 @@ import time
 import gtsam
 import numpy as np
 from graphmap.factors.straightness import perpendicular_basis, point_on_line_factor
-from graphmap.graph import make_builder, trajectory_from_solution
+from graphmap.graph import make_builder, solve_pass, trajectory_from_solution
 from graphmap.graph import pipefactors as _pipe
 from graphmap.graph.builder import CAL_KEY, GraphBuilder
 from graphmap.graph.options import GraphOptions
@@ -46,33 +46,6 @@ log = logging.getLogger(__name__)
 
 METHOD = "fg-batch-two-way"
 KEY_OFFSET_B = 1_000_000
-
-
-def solve_pass(builder: GraphBuilder, o: GraphOptions):
-    """The staged solve of one pass (as ``graphmap.graph.estimate``) and its pipe factors.
-    Returns (final graph incl. pipe factors, solution, notes, PipeFactors or None)."""
-    lm = o.lm_settings()
-    notes = []
-    values = None
-    stage = None
-    for stage in builder.warm_start_stages():
-        g0, v0 = builder.build(stage)
-        r0 = optimize(g0, values if values is not None else v0, lm)
-        values = r0.values
-    final = builder.final_stage()
-    graph, v_init = builder.build(final)
-    if values is not None and final.quantisation == "state":
-        q = builder.quantisation_guess(values, stage)
-        _, _, _, Qk = builder.keys()
-        for k in range(builder.n_keyframes):
-            values.insert(Qk(k), np.array([q[k]]))
-    res = optimize(graph, values if values is not None else v_init, lm)
-    sol = res.values
-    pf = None
-    if _pipe.wanted(o):
-        graph, sol, pipe_notes, pf = _pipe.refine(builder, graph, sol, o, CAL_KEY)
-        notes.extend(pipe_notes)
-    return graph, sol, notes, pf
 
 
 def _without_calibration_prior(graph: gtsam.NonlinearFactorGraph) -> gtsam.NonlinearFactorGraph:

@@ -15,7 +15,7 @@ from graphmap.graph import pipefactors
 from graphmap.graph.options import GraphOptions
 from graphmap.graph.sections import (DEG, Bend, SectionDetection, StraightSection, detect_sections,
                                      joint_checkpoints)
-from graphmap.graph.twoway import solve_pass
+from graphmap.graph import solve_pass
 from graphmap.sim import load_sim_config, simulate
 from graphmap.sim.pipe import PipeGeometry
 

@@ -1,6 +1,6 @@
 # graphmap resolved configuration (all defaults filled in)
 method: fg-batch-two-way
-run: /work/main/sample_runs/thesis-w-pipe/run-a-to-b
+run: sample_runs/thesis-w-pipe/run-a-to-b
 estimators:
   source: null
   fg:
@@ -69,7 +69,7 @@ estimators:
     relinearize_window_s: 10.0
     relinearize_skip: 1
     factorization: QR
-    wildfire_threshold: 0.001
+    wildfire_threshold: 1.0
     slip_gate_sigma: 5.0
     slip_gate_speed_sigma_m_per_s: 0.03
     fix_iterations: 3
