@@ -34,6 +34,16 @@ NUMBER_RE = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?",
 INTEGER_RE = re.compile(r"[+-]?[0-9]+(?:\.0*)?", re.ASCII)
 
 
+def parse_number(path: Path, line_no: int, text: str, what: str) -> float:
+    """A finite decimal number from one field of a text line, or InputError naming it."""
+    if not NUMBER_RE.fullmatch(text):
+        raise InputError(path, line_no, f"{what}: {text[:40]!r} is not a number")
+    v = float(text)
+    if not np.isfinite(v):
+        raise InputError(path, line_no, f"{what}: {text[:40]!r} is too large")
+    return v
+
+
 @dataclass(frozen=True)
 class LogData:
     """What a log held, converted: arrays plus facts for the import report."""

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from graphmap.errors import InputError
-from graphmap.importers.columns import NUMBER_RE, read_text_lines
+from graphmap.importers.columns import parse_number, read_text_lines
 from graphmap.importers.occupation import FIX, FLOAT, OTHER, SINGLE, Epoch
 from graphmap.importers.timescales import utc_to_gpst_seconds
 
@@ -47,17 +47,8 @@ def _tod(path: Path, line_no: int, text: str) -> float:
     return int(m.group(1)) * 3600 + int(m.group(2)) * 60 + float(m.group(3))
 
 
-def _num(path: Path, line_no: int, text: str, what: str) -> float:
-    if not NUMBER_RE.fullmatch(text):
-        raise InputError(path, line_no, f"{what}: {text[:20]!r} is not a number")
-    v = float(text)
-    if not np.isfinite(v):
-        raise InputError(path, line_no, f"{what}: {text[:20]!r} is too large")
-    return v
-
-
 def _angle(path: Path, line_no: int, text: str, hemi: str, what: str, pos: str, neg: str, limit: float) -> float:
-    v = _num(path, line_no, text, what)
+    v = parse_number(path, line_no, text, what)
     deg = np.floor(v / 100.0)
     minutes = v - 100.0 * deg
     if v < 0 or minutes >= 60.0:
@@ -96,9 +87,9 @@ def read_nmea(path: str | Path) -> list[Epoch]:
             if len(f) < 8:
                 raise InputError(path, line_no, f"GST: expected 8 fields, found {len(f)}")
             if f[5] and f[6] and f[7]:
-                sd_lat = _num(path, line_no, f[5], "GST latitude sd")
-                sd_lon = _num(path, line_no, f[6], "GST longitude sd")
-                sd_alt = _num(path, line_no, f[7], "GST altitude sd")
+                sd_lat = parse_number(path, line_no, f[5], "GST latitude sd")
+                sd_lon = parse_number(path, line_no, f[6], "GST longitude sd")
+                sd_alt = parse_number(path, line_no, f[7], "GST altitude sd")
                 gst[f[0]] = np.array([sd_lon, sd_lat, sd_alt])
         elif typ == "RMC" and len(f) >= 9 and f[8]:
             d = f[8]
@@ -140,11 +131,11 @@ def read_nmea(path: str | Path) -> list[Epoch]:
         lon = _angle(path, line_no, f[3], f[4], "GGA longitude", "E", "W", 180.0)
         if f[9] != "M" or f[11] != "M":
             raise InputError(path, line_no, "GGA altitude and geoid separation must be in metres ('M')")
-        alt = _num(path, line_no, f[8], "GGA altitude")
+        alt = parse_number(path, line_no, f[8], "GGA altitude")
         if f[10] == "":
             raise InputError(path, line_no, "GGA geoid separation is empty: the ellipsoidal height "
                              "(altitude + separation) cannot be formed")
-        sep = _num(path, line_no, f[10], "GGA geoid separation")
+        sep = parse_number(path, line_no, f[10], "GGA geoid separation")
         if not -1.0e4 <= alt + sep <= 1.0e5:
             raise InputError(path, line_no, f"GGA height {alt + sep!r} m is not a height on the Earth")
         day = date_at_time.get(f[0])

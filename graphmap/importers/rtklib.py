@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from graphmap.errors import InputError
-from graphmap.importers.columns import NUMBER_RE, read_text_lines
+from graphmap.importers.columns import NUMBER_RE, parse_number, read_text_lines
 from graphmap.importers.occupation import FIX, FLOAT, OTHER, SINGLE, Epoch
 from graphmap.importers.timescales import (GPS_EPOCH, SECONDS_PER_WEEK, gpst_seconds_from_datetime,
                                           utc_to_gpst_seconds)
@@ -80,13 +80,7 @@ def read_pos(path: str | Path) -> list[Epoch]:
         val = dict(zip(header, fields[2:]))
 
         def num(key: str) -> float:
-            s = val[key]
-            if not NUMBER_RE.fullmatch(s):
-                raise InputError(path, line_no, f"{key}: {s[:40]!r} is not a number")
-            v = float(s)
-            if not np.isfinite(v):
-                raise InputError(path, line_no, f"{key}: {s[:40]!r} is too large")
-            return v
+            return parse_number(path, line_no, val[key], key)
 
         lat, lon, h = num("latitude(deg)"), num("longitude(deg)"), num("height(m)")
         if not -90.0 <= lat <= 90.0:
