@@ -17,7 +17,7 @@ from graphmap.sim.config import SimConfig, SimImuErrors
 from graphmap.sim.kinematics import TrueStates, exact_imu, true_states
 from graphmap.sim.motion import Motion, PullProfile
 from graphmap.sim.pipe import PipeGeometry
-from graphmap.sim.sensors import corrupt_imu, draw_imu_errors, odometer_counts, wheel_speed_o
+from graphmap.sim.sensors import ImuErrorDraw, corrupt_imu, draw_imu_errors, odometer_counts, wheel_speed_o
 
 log = logging.getLogger(__name__)
 
@@ -56,7 +56,7 @@ class _Common:
     cfg: SimConfig
     frame: LocalFrame
     imu_errors: SimImuErrors
-    draw: object
+    draw: ImuErrorDraw
     k_calibrated: float
     k_true: float
     mount_pitch_rad: float
@@ -115,7 +115,7 @@ def _pass(c: _Common, pipe: PipeGeometry, t0_s: float, slips_s, name: str,
         odometer=OdometerData(t0_s + t_odo_local, counts),
         gnss=gnss,
         markers=_markers(motion, t0_s, pipe.length_m, cfg.marker_spacing_m),
-        truth=_truth_centreline(c.frame, pipe, cfg.truth_spacing_m, reverse_chainage=False),
+        truth=_truth_centreline(c.frame, pipe, cfg.truth_spacing_m),
         truth_trajectory=_truth_trajectory(c.frame, states, t_imu),
         sim_truth=SimulationTruth(c.k_true, c.mount_pitch_rad, c.mount_heading_rad,
                                   c.draw.gyro_turn_on_rad_per_s, c.draw.accel_turn_on_m_per_s2,
@@ -163,8 +163,7 @@ def _markers(motion: Motion, t0_s: float, length_m: float, spacing_m: float) -> 
     return Markers(t0_s + motion.times_at_chainage(marks), marks)
 
 
-def _truth_centreline(frame: LocalFrame, pipe: PipeGeometry, spacing_m: float,
-                      reverse_chainage: bool) -> TruthCentreline:
+def _truth_centreline(frame: LocalFrame, pipe: PipeGeometry, spacing_m: float) -> TruthCentreline:
     s = np.append(np.arange(0.0, pipe.length_m, spacing_m), pipe.length_m)
     lat, lon, h = frame.enu_to_geodetic(pipe.position(s))
     return TruthCentreline(s, lat, lon, h)
