@@ -5,8 +5,8 @@ import numpy as np
 
 from graphmap.ekf import model
 from graphmap.ekf.mechanisation import (NavState, gravity_ned, matrix_to_rotvec, propagate,
-                                        radii_of_curvature_m, rotvec_to_matrix)
-from graphmap.ekf.model import ATT, BA, BG, MOUNT, POS, VEL
+                                        radii_of_curvature_m)
+from graphmap.ekf.model import ATT, BA, BG, POS, VEL
 from graphmap.geodesy import R_bo_from_mount, R_ned_b_from_euler
 
 LAT = np.radians(29.8030475)

@@ -1,7 +1,6 @@
 """Builder pieces: keyframe spacing, IMU sample hold, kernel weights, attitude chain."""
 
 import numpy as np
-import pytest
 
 from graphmap.factors._so3 import exp_so3
 from graphmap.graph.builder import hold_samples, kernel_weight, keyframe_indices, stillness
