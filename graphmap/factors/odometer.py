@@ -238,6 +238,85 @@ def _yz_o(cal):
     return np.array([[-sh, ch, 0.0], [ch * sp, sh * sp, cp]])
 
 
+# --- many intervals at once (the batch solver) ------------------------------------------
+class WheelBatch:
+    """The distance and non-holonomic errors and Jacobians of many intervals, evaluated
+    in one vectorised numpy pass at one ``gtsam.Values`` (the formulas of
+    ``distance_error_and_jacobians`` and ``nonholonomic_error_and_jacobians``; tested
+    equal to them).
+
+    A CustomFactor callback costs ~45 us of numpy on its own and ~5 us when it only
+    hands out rows computed here. ``prepare(values)`` evaluates every interval; factors
+    built with ``batch=`` and ``index=`` then answer from those rows when linearised or
+    evaluated at that very object (``values is batch.values``) and compute alone
+    otherwise (another solver, another Values). The caller (``graphmap.solvers.lm``)
+    prepares each Values right before ``graph.linearize``/``graph.error`` on it; a Values
+    changed in place after ``prepare`` must be prepared again.
+
+    ``pose_keys, vel_keys, bias_keys``: keys of keyframe i of interval i (its start)."""
+
+    def __init__(self, pre: list[WheelPreintegration], g_n: np.ndarray, pose_keys, vel_keys, bias_keys,
+                 cal_key: int, at_wheel: bool = False):
+        self.pose_keys, self.vel_keys, self.bias_keys = list(pose_keys), list(vel_keys), list(bias_keys)
+        self.cal_key = cal_key
+        self.g_n = np.asarray(g_n, float)
+        self.A = np.array([p.A for p in pre]).reshape(-1, 3, 3)
+        self.B = np.array([p.B for p in pre]).reshape(-1, 3, 3)
+        self.c = np.array([p.c for p in pre]).reshape(-1, 3)
+        self.c_H_ba = np.array([p.c_H_ba for p in pre]).reshape(-1, 3, 3)
+        self.ba_hat = np.array([p.accel_bias_hat_m_per_s2 for p in pre]).reshape(-1, 3)
+        self.offset = np.zeros_like(self.c) if at_wheel else np.array([p.lever_term for p in pre]).reshape(-1, 3)
+        self.values: gtsam.Values | None = None
+
+    def __len__(self) -> int:
+        return len(self.A)
+
+    def prepare(self, values: gtsam.Values) -> None:
+        """Evaluate every interval at ``values`` (kept by reference for the identity check)."""
+        poses = [values.atPose3(k) for k in self.pose_keys]
+        R = np.array([p.rotation().matrix() for p in poses]).reshape(-1, 3, 3)
+        v = np.array([values.atVector(k) for k in self.vel_keys]).reshape(-1, 3)
+        b_a = np.array([values.atConstantBias(k).accelerometer() for k in self.bias_keys]).reshape(-1, 3)
+        self.distance, self.nonholonomic = self.evaluate(R, v, b_a, values.atVector(self.cal_key))
+        self.values = values
+
+    def evaluate(self, R_nb: np.ndarray, v_n: np.ndarray, b_a: np.ndarray, cal: np.ndarray):
+        """((predicted distance (K,1), e_H_pose (K,1,6), e_H_v (K,1,3), e_H_bias (K,1,6),
+        e_H_cal (K,1,3)), (e_nhc (K,2), e_H_pose (K,2,6), e_H_v (K,2,3), e_H_bias (K,2,6),
+        e_H_cal (K,2,3))) at keyframe states R_nb (K,3,3), v_n (K,3), b_a (K,3) and the
+        calibration. The distance error is the prediction minus the increment counted."""
+        K = len(self.A)
+        v_b = np.einsum("kji,kj->ki", R_nb, v_n)
+        g_b = np.einsum("kji,j->ki", R_nb, self.g_n)
+        w = (np.einsum("kij,kj->ki", self.A, v_b) + np.einsum("kij,kj->ki", self.B, g_b) + self.c
+             + np.einsum("kij,kj->ki", self.c_H_ba, b_a - self.ba_hat))
+        w_H_rot = self.A @ skew(v_b) + self.B @ skew(g_b)
+        w_H_v = self.A @ np.swapaxes(R_nb, 1, 2)
+        (x_o, y_o, z_o), (x_o_H_p, y_o_H_p, z_o_H_p), (x_o_H_h, y_o_H_h, z_o_H_h) = odometer_axes_b(cal[1], cal[2])
+
+        s = 1.0 + float(cal[0])
+        d = w @ x_o
+        row = s * x_o
+        d_H_pose = np.zeros((K, 1, 6))
+        d_H_pose[:, 0, :3] = np.einsum("i,kij->kj", row, w_H_rot)
+        d_H_v = np.einsum("i,kij->kj", row, w_H_v)[:, None, :]
+        d_H_bias = np.zeros((K, 1, 6))
+        d_H_bias[:, 0, :3] = np.einsum("i,kij->kj", row, self.c_H_ba)
+        d_H_cal = np.stack([d, s * (w @ x_o_H_p), s * (w @ x_o_H_h)], axis=-1)[:, None, :]
+
+        u = w - self.offset
+        E = np.vstack([y_o, z_o])
+        n_H_pose = np.zeros((K, 2, 6))
+        n_H_pose[:, :, :3] = np.einsum("ai,kij->kaj", E, w_H_rot)
+        n_H_v = np.einsum("ai,kij->kaj", E, w_H_v)
+        n_H_bias = np.zeros((K, 2, 6))
+        n_H_bias[:, :, :3] = np.einsum("ai,kij->kaj", E, self.c_H_ba)
+        n_H_cal = np.zeros((K, 2, 3))
+        n_H_cal[:, 0, 1], n_H_cal[:, 1, 1] = u @ y_o_H_p, u @ z_o_H_p
+        n_H_cal[:, 0, 2], n_H_cal[:, 1, 2] = u @ y_o_H_h, u @ z_o_H_h
+        return ((s * d)[:, None], d_H_pose, d_H_v, d_H_bias, d_H_cal), (u @ E.T, n_H_pose, n_H_v, n_H_bias, n_H_cal)
+
+
 # --- gtsam wrappers --------------------------------------------------------------------
 def _unpack(values: gtsam.Values, keys):
     pose = values.atPose3(keys[0])
@@ -247,20 +326,35 @@ def _unpack(values: gtsam.Values, keys):
     return pose.rotation().matrix(), v, b_a, cal
 
 
+def _from_batch(rows, index: int, z: float, H) -> np.ndarray:
+    """Error (prediction minus ``z``) and Jacobians of row ``index`` of a WheelBatch result."""
+    if H is not None:
+        for i in range(4):
+            H[i] = rows[i + 1][index]
+    return rows[0][index] - z
+
+
 def distance_factor(pose_key: int, vel_key: int, bias_key: int, cal_key: int, pre: WheelPreintegration,
                     g_n: np.ndarray, z_m: float, noise: gtsam.noiseModel.Base,
-                    quantisation_keys: tuple[int, int] | None = None) -> gtsam.CustomFactor:
+                    quantisation_keys: tuple[int, int] | None = None, batch: WheelBatch | None = None,
+                    index: int = -1) -> gtsam.CustomFactor:
     """CustomFactor for the distance increment ``z_m`` (pulses x metres per pulse) over ``pre``.
 
     With ``quantisation_keys`` (q_i, q_j), Vector1 variables holding the fraction of a
     pulse [m] the wheel had travelled beyond the last whole pulse counted at each
     keyframe, the increment is ``z + q_j - q_i`` (``e -= q_j - q_i``): consecutive
     increments then share the read-out error as they do in reality, and the pulses
-    over a whole run are exact to one pulse instead of sqrt(K) x mpp / sqrt(6)."""
+    over a whole run are exact to one pulse instead of sqrt(K) x mpp / sqrt(6).
+
+    ``batch``, ``index``: this interval's row in a ``WheelBatch`` (same keys and
+    preintegration), used when the factor is evaluated at the Values the batch was
+    prepared at."""
     keys = [pose_key, vel_key, bias_key, cal_key]
     g_n = np.asarray(g_n, float)
     if quantisation_keys is None:
         def error(this: gtsam.CustomFactor, values: gtsam.Values, H):
+            if batch is not None and values is batch.values:
+                return _from_batch(batch.distance, index, z_m, H)
             R, v, b_a, cal = _unpack(values, keys)
             if H is None:
                 return np.array([(1.0 + cal[0]) * (_x_o(cal) @ _w_only(R, v, b_a, pre, g_n)) - z_m])
@@ -276,8 +370,14 @@ def distance_factor(pose_key: int, vel_key: int, bias_key: int, cal_key: int, pr
     H_qi, H_qj = np.ones((1, 1)), -np.ones((1, 1))
 
     def error_q(this: gtsam.CustomFactor, values: gtsam.Values, H):
-        R, v, b_a, cal = _unpack(values, keys)
         z = z_m + values.atVector(qj)[0] - values.atVector(qi)[0]
+        if batch is not None and values is batch.values:
+            e = _from_batch(batch.distance, index, z, H)
+            if H is not None:
+                H[4] = H_qi
+                H[5] = H_qj
+            return e
+        R, v, b_a, cal = _unpack(values, keys)
         if H is None:
             return np.array([(1.0 + cal[0]) * (_x_o(cal) @ _w_only(R, v, b_a, pre, g_n)) - z])
         e, *J = distance_error_and_jacobians(R, v, b_a, cal, pre, g_n, z)
@@ -292,14 +392,19 @@ def distance_factor(pose_key: int, vel_key: int, bias_key: int, cal_key: int, pr
 
 
 def nonholonomic_factor(pose_key: int, vel_key: int, bias_key: int, cal_key: int, pre: WheelPreintegration,
-                        g_n: np.ndarray, noise: gtsam.noiseModel.Base, at_wheel: bool = False) -> gtsam.CustomFactor:
+                        g_n: np.ndarray, noise: gtsam.noiseModel.Base, at_wheel: bool = False,
+                        batch: WheelBatch | None = None, index: int = -1) -> gtsam.CustomFactor:
     """CustomFactor constraining the sideways/vertical displacement in the odometer frame over
-    ``pre`` to zero: of the IMU point (default) or of the wheel contact (``at_wheel``)."""
+    ``pre`` to zero: of the IMU point (default) or of the wheel contact (``at_wheel``).
+    ``batch``, ``index``: as for ``distance_factor`` (the batch built with the same
+    ``at_wheel``)."""
     keys = [pose_key, vel_key, bias_key, cal_key]
     g_n = np.asarray(g_n, float)
     offset = np.zeros(3) if at_wheel else pre.lever_term
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H):
+        if batch is not None and values is batch.values:
+            return _from_batch(batch.nonholonomic, index, 0.0, H)
         R, v, b_a, cal = _unpack(values, keys)
         if H is None:
             return _yz_o(cal) @ (_w_only(R, v, b_a, pre, g_n) - offset)

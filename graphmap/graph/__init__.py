@@ -75,7 +75,7 @@ def solve_pass(builder: GraphBuilder, o: GraphOptions):
     stage = None
     for stage in builder.warm_start_stages():
         g0, v0 = builder.build(stage)
-        r0 = optimize(g0, values if values is not None else v0, lm)
+        r0 = optimize(g0, values if values is not None else v0, lm, prepare=builder.prepare)
         notes.append(f"stage ({stage.kernel}, quantisation {stage.quantisation}): {r0.iterations} LM "
                      f"iterations, error {r0.initial_error:.4g} -> {r0.final_error:.4g}")
         values = r0.values
@@ -86,7 +86,7 @@ def solve_pass(builder: GraphBuilder, o: GraphOptions):
         Qk = builder.keys()[3]
         for k in range(builder.n_keyframes):
             values.insert(Qk(k), np.array([q[k]]))
-    res = optimize(graph, values if values is not None else v_init, lm)
+    res = optimize(graph, values if values is not None else v_init, lm, prepare=builder.prepare)
     notes.append(f"final ({final.kernel}, quantisation {final.quantisation}): {res.iterations} LM iterations, "
                  f"error {res.initial_error:.4g} -> {res.final_error:.4g}{'' if res.converged else ' (not converged)'}")
     sol = res.values
@@ -98,10 +98,11 @@ def solve_pass(builder: GraphBuilder, o: GraphOptions):
 
 
 def trajectory_from_solution(builder: GraphBuilder, graph, sol, o: GraphOptions, notes: list[str],
-                             t_start: float, method: str = METHOD) -> TrajectoryEstimate:
+                             t_start: float, method: str = METHOD, prepare=None) -> TrajectoryEstimate:
     """The TrajectoryEstimate of ``builder``'s pass in a solved graph: keyframe states,
     position marginals, calibration, robust weights, densified to the output interval
-    with the IMU. ``t_start`` (perf_counter) dates the runtime."""
+    with the IMU. ``t_start`` (perf_counter) dates the runtime. ``prepare``: of every
+    builder in ``graph`` (default ``builder.prepare``; see ``graphmap.solvers.lm``)."""
     Xk, Vk, Bk = _pipe.keys_of(builder)
     K = builder.n_keyframes
     R_kf = np.array([sol.atPose3(Xk(k)).rotation().matrix() for k in range(K)])
@@ -116,7 +117,7 @@ def trajectory_from_solution(builder: GraphBuilder, graph, sol, o: GraphOptions,
     sigma_kf = None
     cal_sigma = (None, None, None)
     if o.marginals:
-        m = position_marginals(graph, sol, [Xk(k) for k in range(K)], [CAL_KEY])
+        m = position_marginals(graph, sol, [Xk(k) for k in range(K)], [CAL_KEY], prepare=prepare or builder.prepare)
         sigma_kf = np.sqrt(np.maximum(np.diagonal(m.cov_p_n_m2, axis1=1, axis2=2), 0.0))
         cal_sigma = tuple(float(s) for s in np.sqrt(np.diag(m.cov_other[CAL_KEY])))
 

@@ -239,6 +239,7 @@ class GraphBuilder:
         self.imu_params = self._imu_params()
         self.pims = self._gtsam_preintegration()
         self._alignment = alignment
+        self.wheel_batch = self._wheel_batch()
         log.info("graph: %d keyframes (%.2f s), %d still, %d GNSS priors", K, o.keyframe_interval_s,
                  int(np.sum(self.still_window >= 0)), len(self.gnss_priors))
 
@@ -334,6 +335,19 @@ class GraphBuilder:
             pims.append(pim)
         return pims
 
+    def _wheel_batch(self) -> odo.WheelBatch:
+        """The odometer factors' rows of every interval in one numpy pass (``prepare``)."""
+        X, V, B, _ = self.keys()
+        idx = range(len(self.pre))
+        return odo.WheelBatch(self.pre, self.g_n, [X(i) for i in idx], [V(i) for i in idx], [B(i) for i in idx],
+                              CAL_KEY, at_wheel=self.options.nonholonomic_point == "wheel")
+
+    def prepare(self, values: gtsam.Values) -> None:
+        """Evaluate the odometer factors of ``build()``'s graph at ``values`` in one pass; the
+        solver calls it right before linearising or evaluating the graph there
+        (``odo.WheelBatch``; ~4x faster linearisation)."""
+        self.wheel_batch.prepare(values)
+
     # --- factors and values ----------------------------------------------------------------
     def keys(self):
         """The key functions (X, V, B, Q) of this builder's keyframes (``key_offset`` added)."""
@@ -362,8 +376,10 @@ class GraphBuilder:
             stages.append(OdometerStage(final.kernel, final.threshold, "white"))
         return [s for i, s in enumerate(stages) if s != final and s not in stages[:i]]
 
-    def keyframe_factors(self, k: int, stage: OdometerStage | None = None) -> gtsam.NonlinearFactorGraph:
-        """Factors that keyframe k adds: those of the interval k-1 -> k and keyframe k's own."""
+    def keyframe_factors(self, k: int, stage: OdometerStage | None = None,
+                         wheel_batch: odo.WheelBatch | None = None) -> gtsam.NonlinearFactorGraph:
+        """Factors that keyframe k adds: those of the interval k-1 -> k and keyframe k's own.
+        ``wheel_batch``: the odometer factors answer from it where it was prepared."""
         X, V, B, Q = self.keys()
         o = self.options
         st = stage or self.final_stage()
@@ -385,11 +401,12 @@ class GraphBuilder:
             noise = robust(st.kernel, st.threshold,
                            gtsam.noiseModel.Isotropic.Sigma(1, float(self.distance_sigma_m[st.quantisation][i])))
             g.add(odo.distance_factor(X(i), V(i), B(i), CAL_KEY, self.pre[i], self.g_n,
-                                      float(self.distance_m[i]), noise, (Q(i), Q(k)) if q_states else None))
+                                      float(self.distance_m[i]), noise, (Q(i), Q(k)) if q_states else None,
+                                      batch=wheel_batch, index=i))
             nhc_noise = robust(o.nonholonomic_kernel, o.nonholonomic_kernel_threshold,
                                gtsam.noiseModel.Isotropic.Sigma(2, float(self.nhc_sigma_m[i])))
             g.add(odo.nonholonomic_factor(X(i), V(i), B(i), CAL_KEY, self.pre[i], self.g_n, nhc_noise,
-                                          at_wheel=o.nonholonomic_point == "wheel"))
+                                          at_wheel=o.nonholonomic_point == "wheel", batch=wheel_batch, index=i))
             if self.still_window[i] >= 0 and self.still_window[i] == self.still_window[k]:
                 g.add(zv.no_motion_factor(X(i), X(k), o.no_motion_sigma_rad, o.no_motion_sigma_m))
         if q_states:
@@ -441,7 +458,7 @@ class GraphBuilder:
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
         for k in range(self.n_keyframes):
-            graph.push_back(self.keyframe_factors(k, stage))
+            graph.push_back(self.keyframe_factors(k, stage, self.wheel_batch))
             values.insert(self.keyframe_values(k, stage))
         return graph, values
 
@@ -467,15 +484,12 @@ class GraphBuilder:
         """Whitened residual of each distance-increment factor at ``values``."""
         X, V, B, Q = self.keys()
         st = stage or self.final_stage()
-        cal = values.atVector(CAL_KEY)
-        r = np.empty(self.n_keyframes - 1)
-        for i in range(self.n_keyframes - 1):
-            R = values.atPose3(X(i)).rotation().matrix()
-            z = float(self.distance_m[i])
-            if st.quantisation == "state":
-                z += values.atVector(Q(i + 1))[0] - values.atVector(Q(i))[0]
-            e, *_ = odo.distance_error_and_jacobians(R, values.atVector(V(i)),
-                                                     values.atConstantBias(B(i)).accelerometer(), cal,
-                                                     self.pre[i], self.g_n, z)
-            r[i] = e[0] / self.distance_sigma_m[st.quantisation][i]
-        return r
+        n = self.n_keyframes - 1  # a streaming builder (graphmap.online) grows n and self.pre
+        batch = odo.WheelBatch(self.pre[:n], self.g_n, [X(i) for i in range(n)], [V(i) for i in range(n)],
+                               [B(i) for i in range(n)], CAL_KEY)
+        batch.prepare(values)
+        z = np.asarray(self.distance_m[:n], float)
+        if st.quantisation == "state":
+            q = np.array([values.atVector(Q(k))[0] for k in range(n + 1)])
+            z = z + np.diff(q)
+        return (batch.distance[0][:, 0] - z) / self.distance_sigma_m[st.quantisation][:n]

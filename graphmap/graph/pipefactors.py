@@ -288,7 +288,7 @@ def refine(builder, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, opt
                                                 detection=pf.detection)
         g2 = gtsam.NonlinearFactorGraph(graph)
         g2.push_back(pf_st.graph)
-        res = optimize(g2, values, o.lm_settings())
+        res = optimize(g2, values, o.lm_settings(), prepare=builder.prepare)
         values = res.values
         notes.append(f"pipe factors ({pf_st.graph.size()}, {st.straight_kernel}): {res.iterations} LM iterations, "
                      f"error {res.initial_error:.4g} -> {res.final_error:.4g}"

@@ -123,6 +123,11 @@ def estimate_two_way(run_a: Run, run_b: Run, options: GraphOptions | None = None
             values.insert(key, _value(sb, key))
     Xa, _, _ = _pipe.keys_of(ba)
     Xb, _, _ = _pipe.keys_of(bb)
+
+    def prepare(v: gtsam.Values) -> None:
+        ba.prepare(v)
+        bb.prepare(v)
+
     graph = base
     for round_ in range(2):
         ta = _pipe.pass_track(ba, values, CAL_KEY)
@@ -133,12 +138,12 @@ def estimate_two_way(run_a: Run, run_b: Run, options: GraphOptions | None = None
         graph = gtsam.NonlinearFactorGraph(base)
         graph.push_back(g_ab)
         graph.push_back(g_ba)
-        res = optimize(graph, values, lm)
+        res = optimize(graph, values, lm, prepare=prepare)
         values = res.values
         notes.append(f"two-way association {round_ + 1}: {n_ab} A keyframes on B's track, {n_ba} B keyframes on "
                      f"A's ({x_ab + x_ba} gated out; lengths A {La:.2f} m, B {Lb:.2f} m); {res.iterations} LM "
                      f"iterations, error {res.initial_error:.4g} -> {res.final_error:.4g}")
-    return _pass_estimate(ba, graph, values, o, notes, t_start)
+    return _pass_estimate(ba, graph, values, o, notes, t_start, prepare)
 
 
 def _value(values: gtsam.Values, key: int):
@@ -152,6 +157,7 @@ def _value(values: gtsam.Values, key: int):
     return values.atVector(key)
 
 
-def _pass_estimate(builder: GraphBuilder, graph, sol, o: GraphOptions, notes, t_start) -> TrajectoryEstimate:
+def _pass_estimate(builder: GraphBuilder, graph, sol, o: GraphOptions, notes, t_start,
+                   prepare=None) -> TrajectoryEstimate:
     """TrajectoryEstimate of ``builder``'s pass from a (joint) solution."""
-    return trajectory_from_solution(builder, graph, sol, o, notes, t_start, METHOD)
+    return trajectory_from_solution(builder, graph, sol, o, notes, t_start, METHOD, prepare)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import gtsam
 import numpy as np
@@ -64,13 +65,28 @@ def _damping_graph(dims: dict[int, int], lam: float) -> gtsam.GaussianFactorGrap
 
 
 def optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, settings: LMSettings | None = None,
-             ordering: gtsam.Ordering | None = None) -> LMResult:
-    """Minimise ``graph.error`` from ``initial``. Returns the best values found."""
+             ordering: gtsam.Ordering | None = None,
+             prepare: Callable[[gtsam.Values], None] | None = None) -> LMResult:
+    """Minimise ``graph.error`` from ``initial``. Returns the best values found.
+
+    ``prepare(values)``, when given, is called right before the graph is linearised or
+    evaluated at a Values (e.g. ``GraphBuilder.prepare``: batch-evaluated factors)."""
     s = settings or LMSettings()
     values = gtsam.Values(initial)
     zero = values.zeroVectors()
     dims = {int(k): int(zero.at(k).shape[0]) for k in values.keys()}
-    error = graph.error(values)
+
+    def linearize(x: gtsam.Values) -> gtsam.GaussianFactorGraph:
+        if prepare is not None:
+            prepare(x)
+        return graph.linearize(x)
+
+    def graph_error(x: gtsam.Values) -> float:
+        if prepare is not None:
+            prepare(x)
+        return graph.error(x)
+
+    error = graph_error(values)
     initial_error = error
     history = [error]
     lam = s.lambda_initial
@@ -78,14 +94,18 @@ def optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, settings:
     converged = False
     failed_corrections = 0  # corrections are given up after correction_max_failures (save the work)
 
+    damping: dict[float, gtsam.GaussianFactorGraph] = {}  # by lambda (it takes few values)
+
     def solve(linear, lam_):
+        if lam_ not in damping:
+            damping[lam_] = _damping_graph(dims, lam_)
         damped = gtsam.GaussianFactorGraph()
         damped.push_back(linear)
-        damped.push_back(_damping_graph(dims, lam_))
+        damped.push_back(damping[lam_])
         return damped.optimize(ordering)
 
     while linearizations < s.max_iterations:
-        lin = graph.linearize(values)
+        lin = linearize(values)
         linearizations += 1
         if ordering is None:
             ordering = gtsam.Ordering.Colamd(gtsam.VariableIndex(lin))
@@ -99,7 +119,7 @@ def optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, settings:
                 lam *= s.lambda_factor
                 continue
             trial = values.retract(delta)
-            new_error = graph.error(trial)
+            new_error = graph_error(trial)
             if np.isfinite(new_error) and new_error < error:
                 accepted = True
                 break
@@ -116,15 +136,15 @@ def optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, settings:
                 attempted = False
                 try:
                     trial_g = values.retract(solve(lin, s.lambda_min)) if lam > s.lambda_min else trial
-                    error_g = graph.error(trial_g) if lam > s.lambda_min else new_error
+                    error_g = graph_error(trial_g) if lam > s.lambda_min else new_error
                     if np.isfinite(error_g) and error_g < s.correction_max_error_ratio * error:
                         attempted = True
                         cur, error_cur = trial_g, error_g
                         for _ in range(s.correction_steps):  # Gauss-Newton, not monotone
-                            lin_t = graph.linearize(cur)
+                            lin_t = linearize(cur)
                             linearizations += 1
                             cur = cur.retract(solve(lin_t, s.lambda_min))
-                            error_prev, error_cur = error_cur, graph.error(cur)
+                            error_prev, error_cur = error_cur, graph_error(cur)
                             if not np.isfinite(error_cur):
                                 break
                             if error_cur < error_c:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import Callable
 
 import gtsam
 import numpy as np
@@ -22,9 +23,12 @@ class PositionMarginals:
 
 
 def position_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, pose_keys,
-                       other_keys=()) -> PositionMarginals:
+                       other_keys=(), prepare: Callable[[gtsam.Values], None] | None = None) -> PositionMarginals:
     """Marginal position covariances (in n) of ``pose_keys`` and full marginals of ``other_keys``,
-    from the graph linearised at ``values`` (robust factors with their final weights)."""
+    from the graph linearised at ``values`` (robust factors with their final weights).
+    ``prepare``: as for ``graphmap.solvers.lm.optimize``."""
+    if prepare is not None:
+        prepare(values)
     lin = graph.linearize(values)
     try:
         marginal_cov = gtsam.Marginals(lin, values).marginalCovariance

@@ -8,6 +8,7 @@ import pytest
 
 from graphmap.factors._so3 import exp_so3
 from graphmap.factors.odometer import (
+    WheelBatch,
     WheelPreintegration,
     distance_error_and_jacobians,
     distance_factor,
@@ -217,3 +218,81 @@ def test_error_only_path_equals_full_evaluation():
         en = nonholonomic_error_and_jacobians(R, v, b_a, cal, pre, G_N, at_wheel)[0]
         f = nonholonomic_factor(1, 2, 3, 4, pre, G_N, unit2, at_wheel)
         assert f.error(values) == pytest.approx(0.5 * en @ en)
+
+
+@pytest.mark.parametrize("at_wheel", [False, True])
+def test_wheel_batch_equals_the_single_interval_functions(at_wheel):
+    """WheelBatch evaluates many intervals in one pass: the same errors and Jacobians as
+    distance_/nonholonomic_error_and_jacobians, interval by interval."""
+    rng = np.random.default_rng(7)
+    K = 6
+    pres = [_random_pre(rng) for _ in range(K)]
+    states = [_state(rng) for _ in range(K)]
+    cal = states[0][4]
+    batch = WheelBatch(pres, G_N, range(K), range(K, 2 * K), range(2 * K, 3 * K), 99, at_wheel=at_wheel)
+    dist, nhc = batch.evaluate(np.array([s[0] for s in states]), np.array([s[2] for s in states]),
+                               np.array([s[3] for s in states]), cal)
+    for i, (R, _, v, b_a, _) in enumerate(states):
+        z = 0.3
+        e_d, *H_d = distance_error_and_jacobians(R, v, b_a, cal, pres[i], G_N, z)
+        np.testing.assert_allclose(dist[0][i] - z, e_d, atol=1e-14)
+        for j in range(4):
+            np.testing.assert_allclose(dist[j + 1][i], H_d[j], atol=1e-13)
+        e_n, *H_n = nonholonomic_error_and_jacobians(R, v, b_a, cal, pres[i], G_N, at_wheel)
+        np.testing.assert_allclose(nhc[0][i], e_n, atol=1e-14)
+        for j in range(4):
+            np.testing.assert_allclose(nhc[j + 1][i], H_n[j], atol=1e-13)
+
+
+def test_factors_answer_from_a_prepared_batch_and_alone_elsewhere():
+    """Factors built with a batch linearise identically whether the batch was prepared at
+    the Values (rows from the batch) or not (computed alone); a batch prepared at another
+    Values is not used."""
+    rng = np.random.default_rng(11)
+    K = 4
+    pres = [_random_pre(rng) for _ in range(K)]
+    X = gtsam.symbol_shorthand.X
+    V = gtsam.symbol_shorthand.V
+    Bk = gtsam.symbol_shorthand.B
+    Qk = gtsam.symbol_shorthand.Q
+    cal_key = gtsam.symbol_shorthand.C(0)
+    batch = WheelBatch(pres, G_N, [X(i) for i in range(K)], [V(i) for i in range(K)], [Bk(i) for i in range(K)],
+                       cal_key)
+
+    def values_at(seed):
+        r = np.random.default_rng(seed)
+        vals = gtsam.Values()
+        for i in range(K + 1):
+            R, p, v, b_a, cal = _state(r)
+            vals.insert(X(i), gtsam.Pose3(gtsam.Rot3(R), p))
+            vals.insert(V(i), v)
+            vals.insert(Bk(i), gtsam.imuBias.ConstantBias(b_a, 1e-4 * r.standard_normal(3)))
+            vals.insert(Qk(i), np.array([0.01 * r.random()]))
+        vals.insert(cal_key, cal)
+        return vals
+
+    def graph(with_batch):
+        g = gtsam.NonlinearFactorGraph()
+        b = batch if with_batch else None
+        for i in range(K):
+            args = (X(i), V(i), Bk(i), cal_key, pres[i], G_N)
+            g.add(distance_factor(*args, 0.3, gtsam.noiseModel.Isotropic.Sigma(1, 0.01), batch=b, index=i))
+            g.add(distance_factor(*args, 0.3, gtsam.noiseModel.Isotropic.Sigma(1, 0.01), (Qk(i), Qk(i + 1)),
+                                  batch=b, index=i))
+            g.add(nonholonomic_factor(*args, gtsam.noiseModel.Isotropic.Sigma(2, 0.01), batch=b, index=i))
+        return g
+
+    vals, other = values_at(1), values_at(2)
+    plain, batched = graph(False), graph(True)
+    for prepared_at in (vals, other):  # rows from the batch; then the batch is stale for vals
+        batch.prepare(prepared_at)
+        assert batch.values is prepared_at
+        np.testing.assert_allclose(batched.error(vals), plain.error(vals), rtol=1e-13)
+        A_p, b_p = plain.linearize(vals).jacobian()
+        A_b, b_b = batched.linearize(vals).jacobian()
+        np.testing.assert_allclose(A_b, A_p, atol=1e-12)
+        np.testing.assert_allclose(b_b, b_p, atol=1e-12)
+    assert abs(batched.error(other) - plain.error(vals)) > 1e-6  # the states do differ
+    batch.prepare(vals)
+    batch.distance[0][:] += 1.0  # proof that the prepared rows are what the factors read
+    assert abs(batched.error(vals) - plain.error(vals)) > 1e3
