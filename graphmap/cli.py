@@ -6,6 +6,7 @@ Exit codes: 0 success, 2 bad input (the message names file and line), 1 other fa
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import sys
 
@@ -15,6 +16,7 @@ log = logging.getLogger("graphmap")
 
 
 def _parser() -> argparse.ArgumentParser:
+    from graphmap.figure_workers import DEFAULT_WORKERS
     from graphmap.pipeline import DEFAULT_METHOD, METHODS
 
     p = argparse.ArgumentParser(prog="graphmap", description="Map a buried pipe's 3-D centreline from one "
@@ -40,6 +42,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="output directory (replaced if it exists)")
     s.add_argument("--method", default=DEFAULT_METHOD, choices=METHODS, help=f"default {DEFAULT_METHOD}")
     s.add_argument("--config", help="estimator options YAML (see configs/estimators.yaml)")
+    s.add_argument("--figure-workers", type=int, default=DEFAULT_WORKERS, metavar="N",
+                   help=f"processes that draw the figures, started before the estimate so that they load "
+                        f"matplotlib meanwhile (default {DEFAULT_WORKERS}; 0: draw them in this process)")
 
     s = sub.add_parser("online", help="replay a run as a live stream through iSAM2 (the operator's view): "
                        "online.csv logs every incremental estimate and its latency")
@@ -48,11 +53,17 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--realtime", action="store_true", help="replay at the speed of the survey "
                    "(default: as fast as possible)")
     s.add_argument("--config", help="estimator options YAML (sections fg, online)")
+    s.add_argument("--figure-workers", type=int, default=DEFAULT_WORKERS, metavar="N",
+                   help=f"processes that draw the figures, started before the estimate so that they load "
+                        f"matplotlib meanwhile (default {DEFAULT_WORKERS}; 0: draw them in this process)")
 
     s = sub.add_parser("compare", help="every method on one run: a table like thesis Table 6.2, and plots")
     s.add_argument("run_dir")
     s.add_argument("--out", required=True)
     s.add_argument("--config", help="estimator options YAML")
+    s.add_argument("--figure-workers", type=int, default=DEFAULT_WORKERS, metavar="N",
+                   help=f"processes that draw the figures, started before the estimate so that they load "
+                        f"matplotlib meanwhile (default {DEFAULT_WORKERS}; 0: draw them in this process)")
 
     s = sub.add_parser("import", help="convert instrument logs into a run directory")
     imp = s.add_subparsers(dest="kind", required=True, metavar="KIND")
@@ -85,16 +96,18 @@ def _dispatch(args) -> None:
         for path in pipeline.simulate_to_dir(args.config, args.out, args.seed, args.ideal, args.overwrite):
             _progress(f"wrote {path}")
     elif args.command == "run":
-        est = pipeline.run_method(args.run_dir, args.out, args.method, args.config)
+        est = pipeline.run_method(args.run_dir, args.out, args.method, args.config, args.figure_workers)
         _progress(f"{est.method}: estimated in {est.runtime_s:.2f} s; results in {args.out}")
     elif args.command == "online":
         from graphmap.online import format_progress
 
         est = pipeline.online_replay(args.run_dir, args.out, args.config, args.realtime,
-                                     progress=None if args.quiet else lambda live: _progress(format_progress(live)))
+                                     progress=None if args.quiet else lambda live: _progress(format_progress(live)),
+                                     figure_workers=args.figure_workers)
         _progress(f"{est.method}: final estimate after {est.runtime_s:.2f} s; results in {args.out}")
     elif args.command == "compare":
-        comp = pipeline.compare(args.run_dir, args.out, config_path=args.config, progress=_progress)
+        comp = pipeline.compare(args.run_dir, args.out, config_path=args.config, progress=_progress,
+                                figure_workers=args.figure_workers)
         print(comp.table_markdown)
     elif args.command == "import":
         from graphmap import importers
@@ -128,5 +141,14 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def entry() -> None:
+    """The ``graphmap`` console script: ``main()``, then exit without the interpreter's
+    final cyclic garbage collection (every output is written and closed by then; the
+    collection over a solved graph's objects took ~0.1 s of a 2 s ``graphmap run``)."""
+    code = main()
+    gc.freeze()
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

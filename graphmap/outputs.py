@@ -187,10 +187,11 @@ def _make_readable(d: Path) -> None:
 
 # --- everything for one method ------------------------------------------------------------
 def write_method_outputs(out_dir: str | Path, run: Run, est: TrajectoryEstimate,
-                         resolved_config: Mapping, *, figures: bool = True) -> Path:
+                         resolved_config: Mapping, *, figures: bool = True, figure_workers=None) -> Path:
     """Write all deliverables of ``est`` on ``run`` into ``out_dir`` atomically (the
     directory appears complete or not at all; an existing one is replaced). Returns
-    ``out_dir``."""
+    ``out_dir``. ``figure_workers``: a ``graphmap.figure_workers.FigureWorkers`` to draw
+    the figures in (default: drawn here)."""
     out_dir = Path(out_dir)
     cl = centreline(est, run.config.output.crs)
     m = metrics(est, run, cl=cl)
@@ -207,10 +208,15 @@ def write_method_outputs(out_dir: str | Path, run: Run, est: TrajectoryEstimate,
         files.append(RESOLVED_CONFIG)
         pngs: dict[str, bytes] = {}
         if figures:
-            from graphmap import plots  # matplotlib only when figures are wanted
-            for stem, fig in plots.method_figures(cl, run, m, est).items():
-                pngs[stem] = plots.png_bytes(fig)
-                (tmp / f"{stem}.png").write_bytes(pngs[stem])
+            from graphmap.figure_workers import FigureWorkers  # matplotlib only when figures are wanted
+
+            if figure_workers is not None:
+                pngs = figure_workers.method_pngs(cl, run, m, est)
+            else:
+                with FigureWorkers(workers=0) as here:
+                    pngs = here.method_pngs(cl, run, m, est)
+            for stem, png in pngs.items():
+                (tmp / f"{stem}.png").write_bytes(png)
                 files.append(f"{stem}.png")
         from graphmap.report import render_report
         files.append(REPORT_HTML)

@@ -19,6 +19,7 @@ import numpy as np
 
 from graphmap.ekf.options import EkfOptions
 from graphmap.evaluate import comparison_table, metrics
+from graphmap.figure_workers import DEFAULT_WORKERS, FigureWorkers
 from graphmap.graph.options import GraphOptions
 from graphmap.online.options import OnlineOptions
 from graphmap.io import atomic_directory, atomic_write_text, load_run, write_run
@@ -102,12 +103,13 @@ def _resolved(run: Run, method: str, config: EstimatorConfig) -> dict:
 
 
 def run_method(run_dir: str | Path | list, out_dir: str | Path, method: str = DEFAULT_METHOD,
-               config_path: str | Path | None = None) -> TrajectoryEstimate:
+               config_path: str | Path | None = None, figure_workers: int = DEFAULT_WORKERS) -> TrajectoryEstimate:
     """graphmap run: load, estimate, write every deliverable to out_dir (atomically).
 
     Two run directories (an A -> B pass and the B -> A pass back) are solved in one
     graph (``graphmap.graph.twoway``, method fg-batch only); the centreline is on the
-    first pass's clock and is evaluated against its truth."""
+    first pass's clock and is evaluated against its truth. ``figure_workers``: processes
+    drawing the figures (``graphmap.figure_workers``; 0: drawn in this process)."""
     run_dirs = [run_dir] if isinstance(run_dir, (str, Path)) else list(run_dir)
     if not 1 <= len(run_dirs) <= 2:
         raise ValueError("give one run directory, or two (both passes of a two-way survey)")
@@ -115,13 +117,15 @@ def run_method(run_dir: str | Path | list, out_dir: str | Path, method: str = DE
         raise ValueError(f"two passes are fused by fg-batch only, not {method!r}")
     config = load_estimator_config(config_path)
     runs = [load_run(d) for d in run_dirs]
-    if len(runs) == 2:
-        from graphmap.graph.twoway import estimate_two_way
+    with FigureWorkers(figure_workers) as workers:  # they import matplotlib while the estimate runs
+        if len(runs) == 2:
+            from graphmap.graph.twoway import estimate_two_way
 
-        est = estimate_two_way(runs[0], runs[1], config.fg)
-    else:
-        est = estimate(runs[0], method, config)
-    write_method_outputs(out_dir, runs[0], est, _resolved(runs[0], est.method, config))
+            est = estimate_two_way(runs[0], runs[1], config.fg)
+        else:
+            est = estimate(runs[0], method, config)
+        write_method_outputs(out_dir, runs[0], est, _resolved(runs[0], est.method, config),
+                             figure_workers=workers)
     return est
 
 
@@ -133,31 +137,34 @@ class Comparison:
 
 
 def compare(run_dir: str | Path, out_dir: str | Path, methods: tuple[str, ...] = METHODS,
-            config_path: str | Path | None = None, progress=None) -> Comparison:
+            config_path: str | Path | None = None, progress=None,
+            figure_workers: int = DEFAULT_WORKERS) -> Comparison:
     """graphmap compare: every method on one run; comparison.md/.csv and figures at the
     top of out_dir, each method's deliverables in out_dir/<method>/."""
     from graphmap.plots import comparison_figures  # matplotlib only here
 
     config = load_estimator_config(config_path)
     run = load_run(run_dir)
-    estimates = []
-    for i, method in enumerate(methods):
-        if progress:
-            progress(f"[{i + 1}/{len(methods)}] {method}")
-        estimates.append(estimate(run, method, config))
-    rows = [(e.method, metrics(e, run)) for e in estimates]
-    md, csv = comparison_table(rows)
-    with atomic_directory(out_dir) as tmp:
-        for e in estimates:
-            write_method_outputs(tmp / e.method, run, e, _resolved(run, e.method, config))
-        atomic_write_text(tmp / "comparison.md", md)
-        atomic_write_text(tmp / "comparison.csv", csv)
-        comparison_figures(tmp, run, estimates)
+    with FigureWorkers(figure_workers) as workers:  # they import matplotlib while the estimates run
+        estimates = []
+        for i, method in enumerate(methods):
+            if progress:
+                progress(f"[{i + 1}/{len(methods)}] {method}")
+            estimates.append(estimate(run, method, config))
+        rows = [(e.method, metrics(e, run)) for e in estimates]
+        md, csv = comparison_table(rows)
+        with atomic_directory(out_dir) as tmp:
+            for e in estimates:
+                write_method_outputs(tmp / e.method, run, e, _resolved(run, e.method, config),
+                                     figure_workers=workers)
+            atomic_write_text(tmp / "comparison.md", md)
+            atomic_write_text(tmp / "comparison.csv", csv)
+            comparison_figures(tmp, run, estimates)
     return Comparison(tuple(estimates), md, csv)
 
 
 def online_replay(run_dir: str | Path, out_dir: str | Path, config_path: str | Path | None = None,
-                  realtime: bool = False, progress=None) -> TrajectoryEstimate:
+                  realtime: bool = False, progress=None, figure_workers: int = DEFAULT_WORKERS) -> TrajectoryEstimate:
     """graphmap online: replay the run as a live stream through iSAM2; OUT_DIR gets
     online.csv (every incremental estimate and its latency) beside the final
     estimate's deliverables. ``progress(live)`` is called after every update."""
@@ -166,8 +173,9 @@ def online_replay(run_dir: str | Path, out_dir: str | Path, config_path: str | P
     config = load_estimator_config(config_path)
     run = load_run(run_dir)
     res = online.live_replay(run, config.online, config.fg, realtime=realtime, progress=progress)
-    with atomic_directory(out_dir) as tmp:
-        write_method_outputs(tmp, run, res.estimate, _resolved(run, res.estimate.method, config))
+    with atomic_directory(out_dir) as tmp, FigureWorkers(figure_workers) as workers:
+        write_method_outputs(tmp, run, res.estimate, _resolved(run, res.estimate.method, config),
+                             figure_workers=workers)
         atomic_write_text(tmp / online.ONLINE_CSV, res.csv_text)
     return res.estimate
 

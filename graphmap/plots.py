@@ -2,7 +2,8 @@
 weights, and the multi-method comparison (thesis Figs 6.22-6.24).
 
 Figures are built on ``matplotlib.figure.Figure`` with the Agg canvas (no pyplot,
-no global state, no display needed). Functions named ``*_figure`` return a
+no global state, no display needed); matplotlib is imported when the first figure
+is made, so importing this module is cheap. Functions named ``*_figure`` return a
 Figure; ``save_png``/``png_bytes`` render it. This module consumes results only
 (``Centreline``, ``Metrics``, ``TrajectoryEstimate``, the run's truth); positions
 are in the estimate's local ENU frame, metres.
@@ -14,15 +15,18 @@ import io as _stdio
 import logging
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from graphmap.evaluate import (Centreline, ErrorSet, Metrics, arc_length, centreline, metrics,
                                slip_intervals, truth_centreline_enu, truth_trajectory_enu)
 from graphmap.geodesy import LocalFrame
 from graphmap.results import TrajectoryEstimate
 from graphmap.rundata import Run
+
+if TYPE_CHECKING:  # matplotlib itself is imported on the first figure (~0.25 s)
+    from matplotlib.figure import Figure
 
 log = logging.getLogger(__name__)
 
@@ -39,12 +43,40 @@ MARGIN_LEFT_IN, MARGIN_RIGHT_IN, MARGIN_TOP_IN, MARGIN_BOTTOM_IN, GAP_IN = 1.0, 
 
 
 def _new_figure(w: float, h: float, nrows: int = 1, sharex: bool = False):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(w, h))
     FigureCanvasAgg(fig)
     axes = fig.subplots(nrows, 1, sharex=sharex, squeeze=False)[:, 0]
     fig.subplots_adjust(left=MARGIN_LEFT_IN / w, right=1 - MARGIN_RIGHT_IN / w, top=1 - MARGIN_TOP_IN / h,
                         bottom=MARGIN_BOTTOM_IN / h, hspace=GAP_IN * nrows / (h - MARGIN_TOP_IN - MARGIN_BOTTOM_IN))
     return fig, axes
+
+
+# Lines are drawn through at most this many points: a 10 inch figure at DPI is 1100 pixels
+# wide, and a 16000-sample trajectory cost ~0.1 s per figure to draw (and to place the
+# legend around). The thinning keeps each bucket's extremes, so peaks stay visible.
+MAX_PLOT_POINTS = 2000
+
+
+def thin(n: int, *ys: np.ndarray, max_points: int = MAX_PLOT_POINTS) -> np.ndarray | slice:
+    """Indices (in order) of at most ~``max_points`` of ``n`` samples: the first, the last,
+    and in each of equal-length buckets the samples where each of ``ys`` (arrays of length
+    n) is smallest and largest. ``slice(None)`` when n is small enough already."""
+    if n <= max_points or not ys:
+        return slice(None)
+    per_bucket = 2 * len(ys)
+    n_buckets = max(1, max_points // per_bucket)
+    edges = np.linspace(0, n, n_buckets + 1).astype(int)
+    keep = [np.array([0, n - 1])]
+    for y in ys:
+        y = np.asarray(y, float)
+        filled = np.where(np.isfinite(y), y, 0.0)
+        for a, b in zip(edges[:-1], edges[1:]):
+            if b > a:
+                keep.append(np.array([a + np.argmin(filled[a:b]), a + np.argmax(filled[a:b])]))
+    return np.unique(np.concatenate(keep))
 
 
 def png_bytes(fig: Figure) -> bytes:
@@ -74,16 +106,18 @@ def _truth_plan_profile(run: Run | None, frame: LocalFrame):
     return None
 
 
-def _plan_band(cl: Centreline, k: float = SIGMA_BAND_K) -> np.ndarray | None:
-    """Polygon (2K, 2) of the +/- k sigma cross-track band around the plan line."""
+def _plan_band(cl: Centreline, k: float = SIGMA_BAND_K, idx=slice(None)) -> np.ndarray | None:
+    """Polygon (2K, 2) of the +/- k sigma cross-track band around the plan line (through
+    the centreline points ``idx``)."""
     if cl.sigma_p_n_m is None or len(cl.chainage_m) < 2:
         return None
-    e, n = cl.p_n_m[:, 0], cl.p_n_m[:, 1]
+    e, n = cl.p_n_m[idx, 0], cl.p_n_m[idx, 1]
+    sig = cl.sigma_p_n_m[idx]
     de, dn = np.gradient(e), np.gradient(n)
     L = np.hypot(de, dn)
     L[L == 0] = 1.0
     ne, nn = -dn / L, de / L  # left normal
-    s = np.sqrt((ne * cl.sigma_p_n_m[:, 0]) ** 2 + (nn * cl.sigma_p_n_m[:, 1]) ** 2)
+    s = np.sqrt((ne * sig[:, 0]) ** 2 + (nn * sig[:, 1]) ** 2)
     left = np.column_stack([e + k * s * ne, n + k * s * nn])
     right = np.column_stack([e - k * s * ne, n - k * s * nn])
     return np.vstack([left, right[::-1]])
@@ -104,14 +138,16 @@ def plan_figure(cl: Centreline, run: Run | None = None) -> Figure:
     """Plan (east vs north, equal aspect) of the centreline, its +/- 2 sigma band, truth
     and the GNSS fixes."""
     fig, (ax,) = _new_figure(10, 4.8)
-    band = _plan_band(cl)
+    i_cl = thin(len(cl.chainage_m), cl.p_n_m[:, 0], cl.p_n_m[:, 1])
+    band = _plan_band(cl, idx=i_cl)
     if band is not None:
         ax.fill(band[:, 0], band[:, 1], color=BAND_COLOR, alpha=0.25, lw=0,
                 label=f"±{SIGMA_BAND_K:g}σ cross-track")
     tr = _truth_plan_profile(run, cl.frame)
     if tr is not None:
-        ax.plot(tr[0][:, 0], tr[0][:, 1], **{**TRUTH_STYLE, "label": tr[3]})
-    ax.plot(cl.p_n_m[:, 0], cl.p_n_m[:, 1], color=EST_COLOR, lw=1.2, label=f"estimate ({cl.method})")
+        i_tr = thin(len(tr[0]), tr[0][:, 0], tr[0][:, 1])
+        ax.plot(tr[0][i_tr, 0], tr[0][i_tr, 1], **{**TRUTH_STYLE, "label": tr[3]})
+    ax.plot(cl.p_n_m[i_cl, 0], cl.p_n_m[i_cl, 1], color=EST_COLOR, lw=1.2, label=f"estimate ({cl.method})")
     for i, (name, p) in enumerate(_gnss_enu(run, cl.frame)):
         ax.plot(p[0], p[1], "^", color="tab:red", ms=8, label="GNSS fix" if i == 0 else None)
         ax.annotate(f"GNSS {name}", (p[0], p[1]), textcoords="offset points", xytext=(4, 6), fontsize=8)
@@ -127,14 +163,18 @@ def plan_figure(cl: Centreline, run: Run | None = None) -> Figure:
 def profile_figure(cl: Centreline, run: Run | None = None) -> Figure:
     """Height (up) along chainage with the +/- 2 sigma band and the truth profile."""
     fig, (ax,) = _new_figure(10, 4.0)
+    ch, up = cl.chainage_m, cl.p_n_m[:, 2]
     if cl.sigma_p_n_m is not None:
         su = SIGMA_BAND_K * cl.sigma_p_n_m[:, 2]
-        ax.fill_between(cl.chainage_m, cl.p_n_m[:, 2] - su, cl.p_n_m[:, 2] + su, color=BAND_COLOR,
+        i = thin(len(ch), up - su, up + su)
+        ax.fill_between(ch[i], (up - su)[i], (up + su)[i], color=BAND_COLOR,
                         alpha=0.25, lw=0, label=f"±{SIGMA_BAND_K:g}σ height")
     tr = _truth_plan_profile(run, cl.frame)
     if tr is not None:
-        ax.plot(tr[1], tr[2], **{**TRUTH_STYLE, "label": tr[3]})
-    ax.plot(cl.chainage_m, cl.p_n_m[:, 2], color=EST_COLOR, lw=1.2, label=f"estimate ({cl.method})")
+        i = thin(len(tr[1]), tr[2])
+        ax.plot(tr[1][i], tr[2][i], **{**TRUTH_STYLE, "label": tr[3]})
+    i = thin(len(ch), up)
+    ax.plot(ch[i], up[i], color=EST_COLOR, lw=1.2, label=f"estimate ({cl.method})")
     ax.set_xlabel("chainage [m]")
     ax.set_ylabel("up [m] (relative to the site origin)")
     ax.set_title(f"Profile — {cl.method}")
@@ -144,7 +184,10 @@ def profile_figure(cl: Centreline, run: Run | None = None) -> Figure:
 
 
 def _plot_error_set(ax_h, ax_v, es: ErrorSet, color: str, label: str, with_sigma: bool) -> None:
-    order = np.argsort(es.chainage_m, kind="stable") if es.basis == "markers" else slice(None)
+    order = np.argsort(es.chainage_m, kind="stable") if es.basis == "markers" else np.arange(len(es.chainage_m))
+    sig = es.sigma_n_m[order] if with_sigma and es.sigma_n_m is not None else None
+    extra = () if sig is None else (np.hypot(sig[:, 0], sig[:, 1]), sig[:, 2])
+    order = order[thin(len(order), es.horizontal_m[order], es.err_n_m[order, 2], *extra)]
     ch = es.chainage_m[order]
     hor = es.horizontal_m[order]
     up = es.err_n_m[order, 2]
@@ -188,9 +231,10 @@ def uncertainty_figure(cl: Centreline) -> Figure | None:
     if cl.sigma_p_n_m is None:
         return None
     fig, (ax,) = _new_figure(10, 3.8)
+    i = thin(len(cl.chainage_m), *cl.sigma_p_n_m.T)
     for j, (name, c, ls) in enumerate((("σ east", "tab:orange", "-"), ("σ north", "tab:green", "--"),
                                        ("σ up", "tab:purple", "-"))):
-        ax.plot(cl.chainage_m, cl.sigma_p_n_m[:, j], color=c, lw=1.4, ls=ls, label=name)
+        ax.plot(cl.chainage_m[i], cl.sigma_p_n_m[i, j], color=c, lw=1.4, ls=ls, label=name)
     ax.set_xlabel("chainage [m]")
     ax.set_ylabel("1σ position uncertainty [m]")
     ax.set_title(f"Uncertainty along chainage — {cl.method}")
@@ -223,21 +267,50 @@ def weights_figure(estimates: list[TrajectoryEstimate], threshold: float = 0.5) 
     return fig
 
 
+METHOD_FIGURES = ("plan", "profile", "error_chainage", "uncertainty", "robust_weights")
+
+
+def method_figure_stems(cl: Centreline, m: Metrics | None, est: TrajectoryEstimate | None = None) -> list[str]:
+    """The file stems of the figures that apply to one method's results, in
+    ``METHOD_FIGURES`` order: the error figure needs truth, the uncertainty figure sigma,
+    the weights figure robust weights."""
+    out = ["plan", "profile"]
+    if m is not None and m.primary is not None:
+        out.append("error_chainage")
+    if cl.sigma_p_n_m is not None:
+        out.append("uncertainty")
+    if est is not None and est.robust_weights is not None and len(est.robust_weights.t_s):
+        out.append("robust_weights")
+    return out
+
+
+def method_figure(stem: str, cl: Centreline, run: Run | None, m: Metrics | None,
+                  est: TrajectoryEstimate | None = None) -> Figure:
+    """One of ``method_figure_stems``' figures."""
+    if stem == "plan":
+        return plan_figure(cl, run)
+    if stem == "profile":
+        return profile_figure(cl, run)
+    if stem == "error_chainage":
+        return error_figure(m)
+    if stem == "uncertainty":
+        return uncertainty_figure(cl)
+    if stem == "robust_weights":
+        return weights_figure([est])
+    raise ValueError(f"unknown figure {stem!r}; choose from {', '.join(METHOD_FIGURES)}")
+
+
+def method_png(stem: str, cl: Centreline, run: Run | None, m: Metrics | None,
+               est: TrajectoryEstimate | None = None) -> bytes:
+    """``method_figure`` rendered to PNG bytes."""
+    return png_bytes(method_figure(stem, cl, run, m, est))
+
+
 def method_figures(cl: Centreline, run: Run | None, m: Metrics | None,
                    est: TrajectoryEstimate | None = None) -> dict[str, Figure]:
     """All figures for one method, keyed by file stem (plan, profile, error_chainage,
     uncertainty, robust_weights); figures that do not apply are left out."""
-    out = {"plan": plan_figure(cl, run), "profile": profile_figure(cl, run)}
-    if m is not None and m.primary is not None:
-        out["error_chainage"] = error_figure(m)
-    unc = uncertainty_figure(cl)
-    if unc is not None:
-        out["uncertainty"] = unc
-    if est is not None:
-        w = weights_figure([est])
-        if w is not None:
-            out["robust_weights"] = w
-    return out
+    return {stem: method_figure(stem, cl, run, m, est) for stem in method_figure_stems(cl, m, est)}
 
 
 # --- comparison (thesis Figs 6.22-6.24) ------------------------------------------------
@@ -267,10 +340,12 @@ def comparison_figures(out_dir: str | Path, run: Run,
 
     fig, (ax,) = _new_figure(10, 5.0)
     if tr is not None:
-        ax.plot(tr[0][:, 0], tr[0][:, 1], **{**TRUTH_STYLE, "lw": 2.0, "label": tr[3]})
+        i = thin(len(tr[0]), tr[0][:, 0], tr[0][:, 1])
+        ax.plot(tr[0][i, 0], tr[0][i, 1], **{**TRUTH_STYLE, "lw": 2.0, "label": tr[3]})
     for cl, c in zip(cls, colors):
         p = frame.geodetic_to_enu(cl.lat_deg, cl.lon_deg, cl.h_m) if cl.frame != frame else cl.p_n_m
-        ax.plot(p[:, 0], p[:, 1], color=c, lw=1.1, label=cl.method)
+        i = thin(len(p), p[:, 0], p[:, 1])
+        ax.plot(p[i, 0], p[i, 1], color=c, lw=1.1, label=cl.method)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("east [m]")
     ax.set_ylabel("north [m]")
@@ -281,9 +356,11 @@ def comparison_figures(out_dir: str | Path, run: Run,
 
     fig, (ax,) = _new_figure(10, 4.0)
     if tr is not None:
-        ax.plot(tr[1], tr[2], **{**TRUTH_STYLE, "lw": 2.0, "label": tr[3]})
+        i = thin(len(tr[1]), tr[2])
+        ax.plot(tr[1][i], tr[2][i], **{**TRUTH_STYLE, "lw": 2.0, "label": tr[3]})
     for cl, c in zip(cls, colors):
-        ax.plot(cl.chainage_m, cl.p_n_m[:, 2], color=c, lw=1.1, label=cl.method)
+        i = thin(len(cl.chainage_m), cl.p_n_m[:, 2])
+        ax.plot(cl.chainage_m[i], cl.p_n_m[i, 2], color=c, lw=1.1, label=cl.method)
     ax.set_xlabel("chainage [m]")
     ax.set_ylabel("up [m] (relative to the site origin)")
     ax.set_title("Profile — all methods over the truth")
@@ -305,6 +382,7 @@ def comparison_figures(out_dir: str | Path, run: Run,
                     continue
                 bases.add(es.basis)
                 o = np.argsort(es.chainage_m, kind="stable")
+                o = o[thin(len(o), get(es)[o])]
                 style = dict(marker="o", ms=3.5) if es.basis == "markers" else {}
                 ax.plot(es.chainage_m[o], get(es)[o], color=c, lw=1.0, label=m.method, **style)
             if stem.endswith("height_error"):

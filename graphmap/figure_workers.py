@@ -1,0 +1,112 @@
+"""Method figures drawn in worker processes, started before the estimate.
+
+``graphmap run`` on the 30 m reference run spends as long on its five PNGs
+(matplotlib's import ~0.25 s, ~0.05-0.1 s per figure) as on the estimate. A
+``FigureWorkers`` started before the estimate has its processes import matplotlib
+while the estimate runs, then draws a method's figures in parallel
+(``method_pngs``); the bytes are those ``graphmap.plots.method_png`` returns in the
+calling process. Where worker processes cannot be forked (platforms without
+``fork``, or ``workers=0``) the figures are drawn in the calling process.
+
+Workers are plain ``multiprocessing`` processes fed over pipes (no threads in the
+parent, so forking after gtsam is loaded is safe); they exit on ``close()`` or with
+the parent.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import traceback
+
+from graphmap.plots import method_figure_stems, method_png
+
+log = logging.getLogger(__name__)
+
+DEFAULT_WORKERS = 2  # the figures of one method split over two processes (this machine class has 2 cores)
+# figures by drawing cost (the error figure has two panels), so the slowest go first
+_COST_ORDER = ("error_chainage", "plan", "profile", "uncertainty", "robust_weights")
+
+
+def _worker(conn) -> None:
+    """Worker loop: import matplotlib (while the parent estimates), then render
+    (stem, args) jobs."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401  (the import is the point)
+    from matplotlib.figure import Figure  # noqa: F401
+
+    while True:
+        try:
+            job = conn.recv()
+        except EOFError:
+            return
+        if job is None:
+            return
+        stem, args = job
+        try:
+            conn.send((stem, method_png(stem, *args), None))
+        except Exception:  # the parent re-raises it with the worker's traceback
+            conn.send((stem, None, traceback.format_exc()))
+
+
+class FigureWorkers:
+    """Context manager: ``with FigureWorkers() as fw: ... fw.method_pngs(cl, run, m, est)``."""
+
+    def __init__(self, workers: int = DEFAULT_WORKERS):
+        self._procs = []
+        self._conns = []
+        if workers <= 0 or "fork" not in mp.get_all_start_methods():
+            return
+        ctx = mp.get_context("fork")
+        for _ in range(workers):
+            parent, child = ctx.Pipe()
+            proc = ctx.Process(target=_worker, args=(child,), daemon=True)
+            proc.start()
+            child.close()
+            self._procs.append(proc)
+            self._conns.append(parent)
+
+    def __enter__(self) -> FigureWorkers:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def method_pngs(self, cl, run, m, est) -> dict[str, bytes]:
+        """PNG bytes of every figure of ``graphmap.plots.method_figure_stems``, by stem."""
+        stems = method_figure_stems(cl, m, est)
+        if not self._conns:
+            return {stem: method_png(stem, cl, run, m, est) for stem in stems}
+        jobs = sorted(stems, key=lambda s: _COST_ORDER.index(s) if s in _COST_ORDER else len(_COST_ORDER))
+        per_worker: list[list[str]] = [[] for _ in self._conns]
+        for i, stem in enumerate(jobs):
+            per_worker[i % len(self._conns)].append(stem)
+        for conn, mine in zip(self._conns, per_worker):
+            for stem in mine:
+                conn.send((stem, (cl, run, m, est)))
+        out: dict[str, bytes] = {}
+        errors = []
+        for conn, mine in zip(self._conns, per_worker):
+            for _ in mine:  # every reply is read, so no worker is left blocked on its pipe
+                try:
+                    stem, png, error = conn.recv()
+                except EOFError:
+                    raise RuntimeError("a figure worker process exited unexpectedly") from None
+                if error is not None:
+                    errors.append(f"drawing figure {stem!r} failed in a worker process:\n{error}")
+                out[stem] = png
+        if errors:
+            raise RuntimeError(errors[0])
+        return {stem: out[stem] for stem in stems}
+
+    def close(self) -> None:
+        for conn in self._conns:
+            try:
+                conn.send(None)
+            except (BrokenPipeError, OSError):
+                pass
+            conn.close()
+        for proc in self._procs:
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.terminate()
+        self._procs, self._conns = [], []
