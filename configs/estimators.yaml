@@ -139,6 +139,10 @@ fg:
   joint_sigma_m: 0.01
   joint_kernel: tukey
   joint_kernel_threshold: 4.685
+  # The arc between two joints is the polyline through the keyframes that stand more
+  # than this off the chord of their neighbours on the first solution (straights need
+  # only their ends; the length the thinning cuts off is added back).
+  joint_polyline_tolerance_m: 0.001
   # A bend (curvature above 2 deg/m) counts when it turns the track by at least this.
   joint_min_bend_rad: 0.03490658503988659
   # Use gnss.csv fixes other than entry/exit: with a time t, as a fix of the GNSS point

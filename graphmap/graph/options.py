@@ -160,6 +160,10 @@ class GraphOptions:
     """1-sigma of the arc length between two joints (joint location on the estimate)."""
     joint_kernel: str = "tukey"
     joint_kernel_threshold: float = 4.685
+    joint_polyline_tolerance_m: float = 0.001
+    """The arc between two joints is the polyline through the keyframes that stand more
+    than this off the chord of their neighbours on the first solution (straights need
+    only their ends; the length the thinning cuts off is added back)."""
     joint_min_bend_rad: float = 2.0 * DEG
     """A bend (curvature above 2 deg/m) counts when it turns the track by at least this."""
     control_points: bool = True

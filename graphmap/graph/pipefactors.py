@@ -23,7 +23,9 @@ Factors (``graphmap.factors.straightness``):
 - joint checkpoint: the polyline through the keyframes from the one nearest the
   first joint to the one nearest the second is ``n x pipe_section_m`` plus the
   (estimated, sub-keyframe) chainage offsets of those keyframes from the joints
-  (``joint_sigma_m``, robust);
+  (``joint_sigma_m``, robust); the polyline is thinned where the first solution's
+  track is straight (``polyline_subset``, ``joint_polyline_tolerance_m``), so that the
+  factor stays small on long pipes;
 - chainage control point: the fix is tied to the instant the estimate passed its
   chainage (``graphmap.factors.control_point``), keyframe-interpolated.
 """
@@ -101,6 +103,40 @@ def pass_track(builder, values: gtsam.Values, cal_key: int, step_s: float = 0.1)
     cal = values.atVector(cal_key)
     axis = R_bo_from_mount(float(cal[1]), float(cal[2])) @ np.array([1.0, 0.0, 0.0])
     return PassTrack(builder.t_kf_s, p_kf, R_kf, np.interp(builder.t_kf_s, t, s), t, p, R, s, axis)
+
+
+def _polyline_length(p: np.ndarray) -> float:
+    return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
+
+
+def polyline_subset(p_n_m: np.ndarray, tolerance_m: float) -> np.ndarray:
+    """Indices (ascending, first and last included) of the points of a polyline that
+    Ramer-Douglas-Peucker keeps: every dropped point lies within ``tolerance_m`` of the
+    chord of the kept ones around it. A dropped point at offset d from a chord of length
+    l shortens the polyline by ~2 d^2 / l (1 mm tolerance, 3 m chord: 0.7 um)."""
+    p = np.asarray(p_n_m, float)
+    n = len(p)
+    keep = np.zeros(n, bool)
+    keep[[0, n - 1]] = True
+    stack = [(0, n - 1)]
+    while stack:
+        i, j = stack.pop()
+        if j - i < 2:
+            continue
+        chord = p[j] - p[i]
+        L = np.linalg.norm(chord)
+        d = p[i + 1:j] - p[i]
+        if L > 0:
+            u = chord / L
+            off = np.linalg.norm(d - np.outer(d @ u, u), axis=1)
+        else:
+            off = np.linalg.norm(d, axis=1)
+        m = int(np.argmax(off))
+        if off[m] > tolerance_m:
+            k = i + 1 + m
+            keep[k] = True
+            stack += [(i, k), (k, j)]
+    return np.flatnonzero(keep)
 
 
 def section_settings(o) -> SectionSettings:
@@ -203,7 +239,13 @@ def pipe_factors(builder, values: gtsam.Values, options, cal_key: int,
             if b - a < 2:
                 continue
             length = cp.length_m + (tr.s_kf_m[b] - cp.second.s_m) - (tr.s_kf_m[a] - cp.first.s_m)
-            g.add(arc_length_factor([Xk(k) for k in range(a, b + 1)], float(length), noise))
+            # the polyline through the keyframes a..b, thinned where the track is straight (one
+            # factor on every keyframe of a 50 m pipe is a dense 170-pose clique: minutes on 1 km);
+            # the target is shortened by what the thinning cuts off the current track (< 1 mm)
+            p_ab = tr.p_kf_n_m[a:b + 1]
+            keep = a + polyline_subset(p_ab, o.joint_polyline_tolerance_m)
+            cut = _polyline_length(p_ab) - _polyline_length(tr.p_kf_n_m[keep])
+            g.add(arc_length_factor([Xk(int(k)) for k in keep], float(length - cut), noise))
             joints.append(JointUse(cp, a, b, float(length)))
         if joints:
             notes.append(f"joints (bends as joints, pipe length {pipe_len:g} m) at chainage (m): "
