@@ -145,3 +145,24 @@ def test_curved_bore_is_left_alone():
     assert "straight sections: none detected" in est.notes
     assert not any(n.startswith("pipe factors") for n in est.notes)
     np.testing.assert_array_equal(est.p_n_m, plain.p_n_m)
+
+
+def test_polyline_subset_keeps_bends_and_drops_straights():
+    from graphmap.graph.pipefactors import _polyline_length, polyline_subset
+
+    # 20 m straight, a 30 deg bend of 2 m radius, 20 m straight; points every 0.3 m
+    s1 = np.column_stack([np.arange(0, 20, 0.3), np.zeros(67), np.zeros(67)])
+    th = np.linspace(0, np.pi / 6, 8)[1:]
+    bend = np.column_stack([20 + 2 * np.sin(th), 2 - 2 * np.cos(th), np.zeros(7)])
+    d = np.array([np.cos(np.pi / 6), np.sin(np.pi / 6), 0.0])
+    s2 = bend[-1] + np.arange(0.3, 20, 0.3)[:, None] * d
+    p = np.vstack([s1, bend, s2])
+    keep = polyline_subset(p, 0.001)
+    assert keep[0] == 0 and keep[-1] == len(p) - 1 and np.all(np.diff(keep) > 0)
+    assert len(keep) < 15  # the straights need only their ends
+    assert abs(_polyline_length(p) - _polyline_length(p[keep])) < 1e-3
+    for i in range(len(keep) - 1):  # every dropped point is within the tolerance of its chord
+        a, b = p[keep[i]], p[keep[i + 1]]
+        u = (b - a) / np.linalg.norm(b - a)
+        mid = p[keep[i] + 1:keep[i + 1]] - a
+        assert np.all(np.linalg.norm(mid - np.outer(mid @ u, u), axis=1) <= 1e-3 + 1e-12)
