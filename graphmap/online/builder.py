@@ -16,6 +16,13 @@ Two differences, both on purpose:
 - Initial values of a new keyframe are predicted from the current estimate of the
   one before (``predicted_values``), not from whole-run dead reckoning.
 
+With ``calibration_chain`` (OnlineOptions.calibration_chain) the odometer calibration
+is one variable per keyframe, C(i) for the increments from keyframe i, tied by
+``C(i) = C(i+1)`` to 1e-6 of its prior sigma - the batch's single C (``CAL_KEY = C(0)``)
+as a chain: a variable in every odometer factor is, in iSAM2, in every clique's
+separator, and each update, re-eliminating it, back-substitutes the whole tree.
+``batch_factor`` maps each such factor back to the batch's own (single C).
+
 Still windows are known up front (run.yaml or detection over the run) - the one
 piece of look-ahead kept, as the batch's ``stillness`` needs a window's extent.
 """
@@ -27,17 +34,21 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import B, Q, V, X
+from gtsam.symbol_shorthand import B, C, Q, V, X
 
 from graphmap.config import RunConfig
 from graphmap.factors import odometer as odo
 from graphmap.geodesy import LocalFrame
 from graphmap.online.preint import preintegrate_interval, rotation_chain
-from graphmap.graph.builder import CAL_KEY, GnssPrior, GraphBuilder, OdometerStage, hold_samples
+from graphmap.graph.builder import CAL_KEY, GnssPrior, GraphBuilder, OdometerStage, hold_samples, robust
 from graphmap.graph.options import GraphOptions
 from graphmap.rundata import ImuData, OdometerData, Run
 
 log = logging.getLogger(__name__)
+
+CALIBRATION_LINK_SIGMA_SCALE = 1e-6
+"""Sigma of the chain link C(i) = C(i+1), as a fraction of C's prior sigma: over 10^4
+keyframes the chain can bend by 1e-4 of that sigma, far below what C's estimate resolves."""
 
 
 @dataclass
@@ -102,6 +113,9 @@ class StreamingBuilder(GraphBuilder):
         self.gnss_priors: list[GnssPrior] = []
         self.initial = _Initial(np.array([config.odometer.scale_error, 0.0, 0.0]))
         self.anchor = -1
+        self.calibration_chain = False
+        # id(chain factor) -> (that factor, kept alive so that its id stays its own; the batch's or None)
+        self._batch_version: dict[int, tuple] = {}
 
     # --- the keyframe grid ------------------------------------------------------------
     @property
@@ -122,6 +136,62 @@ class StreamingBuilder(GraphBuilder):
             if a + m <= t <= b - m:
                 return w
         return -1
+
+    # --- the calibration chain ---------------------------------------------------------------
+    def cal_key(self, i: int) -> int:
+        """The calibration variable of the odometer increment from keyframe i."""
+        return C(i) if self.calibration_chain else CAL_KEY
+
+    def keyframe_factors(self, k: int, stage: OdometerStage | None = None) -> gtsam.NonlinearFactorGraph:
+        """GraphBuilder.keyframe_factors; with the calibration chain, the odometer factors of
+        the increment k-1 -> k on C(k-1) instead of C, and the link C(k-1) = C(k)."""
+        g = super().keyframe_factors(k, stage)
+        if not self.calibration_chain or k == 0:
+            return g
+        i = k - 1
+        o = self.options
+        st = stage or self.final_stage()
+        q_states = st.quantisation == "state"
+        out = gtsam.NonlinearFactorGraph()
+        n_cal = 0
+        for j in range(g.size()):
+            f = g.at(j)
+            if CAL_KEY not in f.keys():
+                out.add(f)
+                continue
+            if i == 0:  # C(0) is CAL_KEY: the batch's factor as it is
+                out.add(f)
+                n_cal += 1
+                continue
+            if n_cal == 0:  # GraphBuilder.keyframe_factors adds the distance factor first, then the non-holonomic
+                noise = robust(st.kernel, st.threshold,
+                               gtsam.noiseModel.Isotropic.Sigma(1, float(self.distance_sigma_m[st.quantisation][i])))
+                new = odo.distance_factor(X(i), V(i), B(i), C(i), self.pre[i], self.g_n, float(self.distance_m[i]),
+                                          noise, (Q(i), Q(k)) if q_states else None)
+            elif n_cal == 1:
+                noise = robust(o.nonholonomic_kernel, o.nonholonomic_kernel_threshold,
+                               gtsam.noiseModel.Isotropic.Sigma(2, float(self.nhc_sigma_m[i])))
+                new = odo.nonholonomic_factor(X(i), V(i), B(i), C(i), self.pre[i], self.g_n, noise,
+                                              at_wheel=o.nonholonomic_point == "wheel")
+            else:
+                raise RuntimeError(f"keyframe {k}: more than two factors on the calibration (GraphBuilder changed?)")
+            if len(new.keys()) != len(f.keys()):
+                raise RuntimeError(f"keyframe {k}: odometer factor keys differ from GraphBuilder's")
+            self._batch_version[id(new)] = (new, f)
+            out.add(new)
+            n_cal += 1
+        if n_cal != 2:
+            raise RuntimeError(f"keyframe {k}: {n_cal} factors on the calibration, expected 2 (GraphBuilder changed?)")
+        sig = CALIBRATION_LINK_SIGMA_SCALE * np.array([o.scale_error_sigma, o.mount_pitch_sigma_rad,
+                                                       o.mount_heading_sigma_rad])
+        link = gtsam.BetweenFactorVector(C(i), C(k), np.zeros(3), gtsam.noiseModel.Diagonal.Sigmas(sig))
+        self._batch_version[id(link)] = (link, None)
+        out.add(link)
+        return out
+
+    def batch_factor(self, f: gtsam.NonlinearFactor) -> gtsam.NonlinearFactor | None:
+        """fg-batch's factor for factor ``f`` of this builder (None: a chain link, not in the batch)."""
+        return self._batch_version.get(id(f), (f, f))[1]
 
     # --- preprocessing of intervals -----------------------------------------------------
     def hold(self, t: np.ndarray, omega_b: np.ndarray, f_b: np.ndarray) -> tuple:
@@ -278,10 +348,12 @@ class StreamingBuilder(GraphBuilder):
         vals.insert(X(k), nav.pose())
         vals.insert(V(k), nav.velocity())
         vals.insert(B(k), bias)
+        if self.calibration_chain:
+            vals.insert(C(k), estimate.atVector(C(i)))
         misfit = 0.0
         if (stage or self.final_stage()).quantisation == "state":
             R = pose.rotation().matrix()
-            cal = estimate.atVector(CAL_KEY)
+            cal = estimate.atVector(self.cal_key(i))
             e, *_ = odo.distance_error_and_jacobians(R, v, bias.accelerometer(), cal,
                                                      self.pre[i], self.g_n, float(self.distance_m[i]))
             q_i = estimate.atVector(Q(i))[0]
@@ -305,7 +377,8 @@ class StreamingBuilder(GraphBuilder):
             vals.insert(B(k), gtsam.imuBias.ConstantBias(self.accel_bias_hat, self.gyro_bias_hat))
             if (stage or self.final_stage()).quantisation == "state":
                 vals.insert(Q(k), np.array([0.5 * self.mpp]))
-        vals.insert(CAL_KEY, self.initial.calibration)
+            if self.calibration_chain or k == 0:
+                vals.insert(self.cal_key(k), self.initial.calibration)
         return vals
 
     def set_anchor_position(self, p_n_m: np.ndarray) -> None:

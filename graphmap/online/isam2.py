@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import B, Q, V, X
+from gtsam.symbol_shorthand import B, C, Q, V, X
 
 from graphmap.alignment import HEADING_SIGMA_RAD, LEVEL_SIGMA_FLOOR_RAD, Alignment, level
 from graphmap.config import RunConfig
@@ -258,7 +258,10 @@ class OnlineSmoother:
                       tuple(self._fix_objects.values()))
         b.gnss_priors = list(self._gnss_priors)
         if o.final_relinearisation:
-            notes.append(self._relinearise_all("final relinearisation"))
+            factors, est = None, None
+            if b.calibration_chain:
+                factors, est = self._batch_graph()
+            notes.append(self._relinearise_all("final relinearisation", factors, est))
         pipe = _pipe_module()
         if pipe is not None and pipe.wanted(self.graph_options):
             # fg-batch's pipe factors (straight sections, joints, chainage control points),
@@ -307,7 +310,24 @@ class OnlineSmoother:
             notes=tuple(notes))
         return self._final
 
-    def _relinearise_all(self, what: str) -> str:
+    def _batch_graph(self) -> tuple[list, gtsam.Values]:
+        """fg-batch's factors for the live ones (one calibration C: the chain C(i) = C(i+1)
+        dropped, every odometer factor back on C) and the current estimate with C's."""
+        b = self.builder
+        factors = [g for g in (b.batch_factor(f) for f in self._live_factors()) if g is not None]
+        est = self._isam.calculateBestEstimate()
+        out = gtsam.Values()
+        for key in est.keys():
+            s = gtsam.Symbol(key)
+            c = chr(s.chr())
+            if c == "c" and key != CAL_KEY:
+                continue
+            out.insert(key, est.atPose3(key) if c == "x" else est.atConstantBias(key) if c == "b"
+                       else est.atVector(key))
+        b.calibration_chain = False
+        return factors, out
+
+    def _relinearise_all(self, what: str, factors: list | None = None, est: gtsam.Values | None = None) -> str:
         """Gauss-Newton iterations over the whole graph through iSAM2: each rebuilds iSAM2 at
         the current estimate (every factor relinearised there, robust weights included; one
         batch elimination) until the keyframe positions move less than final_tolerance_m;
@@ -316,10 +336,12 @@ class OnlineSmoother:
         short of convergence: measured 1.7 cm.)"""
         o = self.options
         K = self.builder.n_keyframes
-        est = self._isam.calculateBestEstimate()
+        if est is None:
+            est = self._isam.calculateBestEstimate()
         it, move = 0, float("inf")
         while it < o.final_max_iterations and move > o.final_tolerance_m:
-            self._rebuild(self._live_factors(), est, self._factorization)
+            self._rebuild(factors if factors is not None and it == 0 else self._live_factors(), est,
+                          self._factorization)
             self._after_update()
             new = self._isam.calculateBestEstimate()
             move = max(float(np.linalg.norm(new.atPose3(X(k)).translation() - est.atPose3(X(k)).translation()))
@@ -398,6 +420,7 @@ class OnlineSmoother:
         entry for the prelude, and the keyframe before's for later ones is then needed)."""
         b = StreamingBuilder(self.config, graph_options, self.frame, al, self.stationary_s, self._imu_dt(),
                              self._t[0])
+        b.calibration_chain = self.options.calibration_chain
         t_kf = np.array([r[1] for r in self._records])
         n_pre = int(np.argmin(np.abs(t_kf - al.t_s))) + 1
         prelude = self._records[:n_pre]
@@ -488,13 +511,13 @@ class OnlineSmoother:
         new = [graph.at(i) for i in range(graph.size())]
         idx = [self._index[id(f)] for f in remove]
         try:
-            up = gtsam.ISAM2UpdateParams()
-            if idx:
-                up.removeFactorIndices = idx
             if freeze:
                 self._age_out()
-                if self._frozen.size():
-                    up.noRelinKeys = self._frozen
+            up = self._update_params(values, full=not freeze)
+            if idx:
+                up.removeFactorIndices = idx
+            if freeze and self._frozen.size():
+                up.noRelinKeys = self._frozen
             res = self._isam.update(graph, values, up)
         except RuntimeError as exc:
             if self._factorization == "QR":
@@ -515,6 +538,44 @@ class OnlineSmoother:
         self._after_update()
         return res.getVariablesRelinearized()
 
+    def _update_params(self, values: gtsam.Values | None = None, full: bool = True) -> gtsam.ISAM2UpdateParams:
+        """ISAM2UpdateParams giving iSAM2 the elimination order of a keyframe's update
+        (OnlineOptions.chronological_ordering): keyframes in time order, C last.
+
+        gtsam hands the groups to CCOLAMD, which needs each group number below the number of
+        variables it orders - the re-eliminated ones, not known in advance. So the groups count
+        from a keyframe j0 two before the oldest that may relinearise
+        (OnlineOptions.relinearize_window_s), whose variables, and every later one's, are
+        marked for re-elimination (extraReelimKeys): k keyframes from j0 give at least 3 k
+        variables to order and at most k + 1 groups; older keyframes are in group 0.
+        ``full`` (an update that relinearises everything: a GNSS fix, a rebuild): gtsam's
+        own ordering (COLAMD; measured: the chronological groups over a whole 30 m pass made
+        a rebuild 2.6 s instead of 0.1 s)."""
+        up = gtsam.ISAM2UpdateParams()
+        if full or not self.options.chronological_ordering or self.builder is None:
+            return up
+        K = self.builder.n_keyframes
+        j0 = max(0, min(self._n_frozen - 2, K - 2))
+        theta = self._theta
+        new = values if values is not None else gtsam.Values()
+        groups = gtsam.KeyGroupMap()
+        marked = gtsam.KeyList()
+        for j in range(j0, K):
+            for key in (X(j), V(j), B(j), Q(j), C(j)):
+                old = theta is not None and theta.exists(key)
+                if old or new.exists(key):
+                    groups.insert2(key, j - j0)
+                    if old:
+                        marked.push_back(key)
+        if not self.builder.calibration_chain:
+            groups.insert2(CAL_KEY, K - j0)
+            if theta is not None and theta.exists(CAL_KEY):
+                marked.push_back(CAL_KEY)
+        up.constrainedKeys = groups
+        if marked.size():
+            up.extraReelimKeys = marked
+        return up
+
     def _age_out(self) -> None:
         """Append to the frozen keys the keyframes that left the relinearisation window."""
         b = self.builder
@@ -523,7 +584,7 @@ class OnlineSmoother:
         q = b.final_stage().quantisation == "state"
         while self._n_frozen < len(t) and t[self._n_frozen] < limit:
             j = self._n_frozen
-            for key in (X(j), V(j), B(j)) + ((Q(j),) if q else ()):
+            for key in (X(j), V(j), B(j)) + ((Q(j),) if q else ()) + ((C(j),) if b.calibration_chain else ()):
                 self._frozen.push_back(key)
             self._n_frozen += 1
 
@@ -543,7 +604,7 @@ class OnlineSmoother:
         g = gtsam.NonlinearFactorGraph()
         for f in factors:
             g.add(f)
-        res = self._isam.update(g, values)
+        res = self._isam.update(g, values, self._update_params(values))
         self._update_count += 1
         for i, j in enumerate(res.getNewFactorsIndices()):
             self._store(factors[i], int(j))
@@ -555,7 +616,8 @@ class OnlineSmoother:
     def _iterate(self, n: int) -> int:
         relin = 0
         for _ in range(n):
-            relin += self._isam.update().getVariablesRelinearized()
+            relin += self._isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(),
+                                       self._update_params()).getVariablesRelinearized()
             self._update_count += 1
         return relin
 
@@ -648,7 +710,8 @@ class OnlineSmoother:
             rotated.insert(V(j), Rz @ np.asarray(est.atVector(V(j)), float))
             rotated.insert(B(j), est.atConstantBias(B(j)))
             positions.append(p)
-        rotated.insert(CAL_KEY, est.atVector(CAL_KEY))
+        for j in range(K) if b.calibration_chain else (0,):
+            rotated.insert(b.cal_key(j), est.atVector(b.cal_key(j)))
         al = self.alignment
         R_al = Rz @ np.asarray(al.R_nb, float)
         bias = self._w_still - R_al.T @ np.asarray(self.frame.earth_rate_n_rad_per_s, float)
@@ -700,16 +763,20 @@ class OnlineSmoother:
         a = np.arctan2(c_fix[1], c_fix[0]) - np.arctan2(c_est[1], c_est[0])
         return float((a + np.pi) % (2 * np.pi) - np.pi)
 
+    def _estimates(self, first: int, last: int) -> gtsam.Values:
+        """iSAM2's current estimate of keyframes first..last and C, in one call: gtsam's
+        ISAM2.calculateEstimate(keys) costs per key, while calculateEstimatePose3(key) and its
+        siblings cost in proportion to all variables (measured: 41 us per call at 8000
+        variables, 2 us at 500)."""
+        b = self.builder
+        q = b.final_stage().quantisation == "state"
+        keys = [] if b.calibration_chain else [CAL_KEY]
+        for j in range(max(first, 0), last + 1):
+            keys.extend((X(j), V(j), B(j)) + ((Q(j),) if q else ()) + ((C(j),) if b.calibration_chain else ()))
+        return self._isam.calculateEstimate(keys)
+
     def _estimate_at(self, k: int) -> gtsam.Values:
-        isam = self._isam
-        v = gtsam.Values()
-        v.insert(X(k), isam.calculateEstimatePose3(X(k)))
-        v.insert(V(k), isam.calculateEstimateVector(V(k)))
-        v.insert(B(k), isam.calculateEstimateConstantBias(B(k)))
-        if self.builder.final_stage().quantisation == "state":
-            v.insert(Q(k), isam.calculateEstimateVector(Q(k)))
-        v.insert(CAL_KEY, isam.calculateEstimateVector(CAL_KEY))
-        return v
+        return self._estimates(k, k)
 
     def _marginal(self, key: int) -> np.ndarray | None:
         """iSAM2's marginal covariance of ``key``; None if the (Cholesky) factorisation finds
@@ -720,49 +787,57 @@ class OnlineSmoother:
             log.warning("marginal covariance of %s is indeterminate", gtsam.DefaultKeyFormatter(key))
             return None
 
-    def _weights(self, k: int) -> tuple[float, float]:
+    def _weights(self, k: int, est: gtsam.Values | None = None) -> tuple[float, float]:
         """Robust weights of the odometer increments ending in the last weight window, at
-        the current estimate: (newest, lowest)."""
+        the current estimate (``est``: one holding that window, else fetched): (newest, lowest)."""
         b = self.builder
         if k < 1:
             return float("nan"), float("nan")
         go = self.graph_options
-        isam = self._isam
         t_kf = b.t_kf_list
-        cal = isam.calculateEstimateVector(CAL_KEY)
+        if est is None:
+            est = self._estimates(self._weight_window_start(k), k)
         q_state = b.final_stage().quantisation == "state"
         ws = []
         i = k - 1
-        q_next = isam.calculateEstimateVector(Q(k))[0] if q_state else 0.0
+        q_next = est.atVector(Q(k))[0] if q_state else 0.0
         while i >= 0 and t_kf[k] - t_kf[i + 1] <= self.options.weight_window_s:
-            pose = isam.calculateEstimatePose3(X(i))
+            pose = est.atPose3(X(i))
             z = float(b.distance_m[i])
             q_i = 0.0
             if q_state:
-                q_i = isam.calculateEstimateVector(Q(i))[0]
+                q_i = est.atVector(Q(i))[0]
                 z += q_next - q_i
-            e, *_ = odo.distance_error_and_jacobians(pose.rotation().matrix(), isam.calculateEstimateVector(V(i)),
-                                                     isam.calculateEstimateConstantBias(B(i)).accelerometer(),
-                                                     cal, b.pre[i], b.g_n, z)
+            e, *_ = odo.distance_error_and_jacobians(pose.rotation().matrix(), est.atVector(V(i)),
+                                                     est.atConstantBias(B(i)).accelerometer(),
+                                                     est.atVector(b.cal_key(i)), b.pre[i], b.g_n, z)
             r = e[0] / b.distance_sigma_m[b.final_stage().quantisation][i]
             ws.append(float(kernel_weight(go.odometer_kernel, go.odometer_kernel_threshold, np.array([r]))[0]))
             q_next = q_i
             i -= 1
         return ws[0], min(ws)
 
+    def _weight_window_start(self, k: int) -> int:
+        """The first keyframe of the odometer increments _weights looks at."""
+        t_kf = self.builder.t_kf_list
+        i = k - 1
+        while i > 0 and t_kf[k] - t_kf[i] <= self.options.weight_window_s:
+            i -= 1
+        return max(i, 0)
+
     def _record(self, k: int, t0: float, relin: int) -> LiveEstimate:
-        isam = self._isam
-        pose = isam.calculateEstimatePose3(X(k))
+        est = self._estimates(self._weight_window_start(k) if k > 0 else 0, k)
+        pose = est.atPose3(X(k))
         R = pose.rotation().matrix()
         p = np.asarray(pose.translation(), float)
         cov = self._marginal(X(k))
         sigma = (np.sqrt(np.maximum(np.diag(R @ cov[3:, 3:] @ R.T), 0.0)) if cov is not None
                  else np.full(3, np.nan))
-        v = np.asarray(isam.calculateEstimateVector(V(k)), float)
+        v = np.asarray(est.atVector(V(k)), float)
         if k > 0 and self._live and self._live[-1].keyframe == k - 1:
-            p_prev = np.asarray(isam.calculateEstimatePose3(X(k - 1)).translation(), float)
+            p_prev = np.asarray(est.atPose3(X(k - 1)).translation(), float)
             self._chainage += float(np.linalg.norm(p - p_prev))
-        w_new, w_min = self._weights(k)
+        w_new, w_min = self._weights(k, est)
         dt = time.perf_counter() - t0
         self._runtime_s += dt
         live = LiveEstimate(t_s=float(self.builder.t_kf_list[k]), keyframe=k, chainage_m=self._chainage, p_n_m=p,
