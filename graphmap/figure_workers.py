@@ -29,8 +29,8 @@ _COST_ORDER = ("error_chainage", "plan", "profile", "uncertainty", "robust_weigh
 
 
 def _worker(conn) -> None:
-    """Worker loop: import matplotlib (while the parent estimates), then render
-    (stem, args) jobs."""
+    """Worker loop: import matplotlib (while the parent estimates), then render jobs
+    (stems, args) into one reply [(stem, png or None, traceback or None), ...]."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401  (the import is the point)
     from matplotlib.figure import Figure  # noqa: F401
 
@@ -41,11 +41,14 @@ def _worker(conn) -> None:
             return
         if job is None:
             return
-        stem, args = job
-        try:
-            conn.send((stem, method_png(stem, *args), None))
-        except Exception:  # the parent re-raises it with the worker's traceback
-            conn.send((stem, None, traceback.format_exc()))
+        stems, args = job
+        reply = []
+        for stem in stems:
+            try:
+                reply.append((stem, method_png(stem, *args), None))
+            except Exception:  # the parent re-raises it with the worker's traceback
+                reply.append((stem, None, traceback.format_exc()))
+        conn.send(reply)
 
 
 class FigureWorkers:
@@ -77,20 +80,20 @@ class FigureWorkers:
         if not self._conns:
             return {stem: method_png(stem, cl, run, m, est) for stem in stems}
         jobs = sorted(stems, key=lambda s: _COST_ORDER.index(s) if s in _COST_ORDER else len(_COST_ORDER))
-        per_worker: list[list[str]] = [[] for _ in self._conns]
-        for i, stem in enumerate(jobs):
-            per_worker[i % len(self._conns)].append(stem)
-        for conn, mine in zip(self._conns, per_worker):
-            for stem in mine:
-                conn.send((stem, (cl, run, m, est)))
+        per_worker = [jobs[i::len(self._conns)] for i in range(len(self._conns))]
+        # one message each way per worker and method: a worker's reply never waits on a
+        # parent that is still sending it work (a pipe holds ~200 KB; figures are larger)
+        busy = [(conn, mine) for conn, mine in zip(self._conns, per_worker) if mine]
+        for conn, mine in busy:
+            conn.send((mine, (cl, run, m, est)))
         out: dict[str, bytes] = {}
         errors = []
-        for conn, mine in zip(self._conns, per_worker):
-            for _ in mine:  # every reply is read, so no worker is left blocked on its pipe
-                try:
-                    stem, png, error = conn.recv()
-                except EOFError:
-                    raise RuntimeError("a figure worker process exited unexpectedly") from None
+        for conn, _ in busy:
+            try:
+                reply = conn.recv()
+            except EOFError:
+                raise RuntimeError("a figure worker process exited unexpectedly") from None
+            for stem, png, error in reply:
                 if error is not None:
                     errors.append(f"drawing figure {stem!r} failed in a worker process:\n{error}")
                 out[stem] = png

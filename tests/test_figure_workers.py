@@ -47,3 +47,13 @@ def test_a_failing_figure_raises_with_the_workers_traceback(monkeypatch):
     with fw.FigureWorkers(workers=1) as workers:
         with pytest.raises(RuntimeError, match=r"(?s)failed in a worker process.*ValueError: cannot draw"):
             workers.method_pngs(cl, run, m, est)
+
+
+def test_replies_larger_than_a_pipe_buffer_come_through(monkeypatch):
+    """Figures of megabytes (a long run's plan at high resolution) pass the pipes: each
+    worker gets one job message and sends one reply, so neither side waits on the other."""
+    cl, run, m, est = _results()
+    monkeypatch.setattr(fw, "method_png", lambda stem, *args: stem.encode() * 400_000)
+    with fw.FigureWorkers(workers=2) as workers:
+        got = workers.method_pngs(cl, run, m, est)
+    assert {k: len(v) for k, v in got.items()} == {k: len(k) * 400_000 for k in got}
