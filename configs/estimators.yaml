@@ -208,6 +208,21 @@ online:
   # invariant, so the delta carries the change; the updates after a GNSS fix and the
   # final relinearisation release them all.
   relinearize_window_s: 10.0
+  # Give iSAM2 the elimination order (ISAM2UpdateParams.constrainedKeys): keyframes in
+  # time order, C last. Without it iSAM2 orders each re-eliminated part by COLAMD with
+  # only the new keys constrained last, which eliminated long stretches of the chain
+  # from the newest end backwards: the newest keyframe then sat in the separator of
+  # every clique of the stretch, and relinearising it (every update) re-eliminated all
+  # of it (1 km: 1300 variables per update at 450 m, growing with the chainage).
+  chronological_ordering: true
+  # Odometer calibration as one variable per keyframe, C(i) = C(i+1) to 1e-6 of its
+  # prior sigma (StreamingBuilder), instead of the batch's single C; the final
+  # relinearisation goes back to the single C (fg-batch's graph). A single C is in every
+  # odometer factor, so in iSAM2 it sits in every clique's separator, and the back-
+  # substitution after each update (which re-eliminates C with the newest keyframe)
+  # reaches every clique (1 km: 5.5 ms of 26 ms per update at 900 m, growing with the
+  # chainage).
+  calibration_chain: true
   # Check for relinearisation every this many updates (1: every keyframe).
   relinearize_skip: 1
   # iSAM2 factorisation: QR, or CHOLESKY (faster, but measured to raise

@@ -31,7 +31,9 @@ sys.path.insert(0, str(ROOT))
 from graphmap import graph, online  # noqa: E402
 from graphmap.evaluate import truth_trajectory_enu  # noqa: E402
 from graphmap.io import atomic_write_text  # noqa: E402
+from graphmap.graph.options import GraphOptions  # noqa: E402
 from graphmap.online import OnlineOptions  # noqa: E402
+from graphmap.solvers.lm import optimize  # noqa: E402
 from graphmap.sim import load_sim_config, simulate  # noqa: E402
 
 
@@ -85,6 +87,46 @@ def _truth_errors(run, est) -> str:
 def _row(label, st, wall, duration, agree):
     return (f"| {label} | {st['n']} | {st['p50']:.1f} | {st['p95']:.1f} | {st['max']:.1f} (t = {st['t_max']:.0f} s) | "
             f"{wall:.1f} s for {duration:.0f} s ({duration / wall:.0f}x) | {1e3 * agree:.2f} mm |")
+
+
+def _mismatch(builder, gb, sol, sm, go, bnotes, est) -> list[str]:
+    """Why the final estimates differ: fg-batch's final graph evaluated at both solutions, and
+    Levenberg-Marquardt on that graph continued from each."""
+    import gtsam
+    from gtsam.symbol_shorthand import X
+
+    CAL = gtsam.symbol("c", 0)
+    on = sm._isam.calculateBestEstimate()
+    vals = gtsam.Values()
+    for key in sol.keys():
+        c = chr(gtsam.Symbol(key).chr())
+        vals.insert(key, on.atPose3(key) if c == "x" else on.atConstantBias(key) if c == "b" else on.atVector(key))
+    K = builder.n_keyframes
+    lm = go.lm_settings(K)
+
+    def dmax(a, b):
+        return max(float(np.linalg.norm(a.atPose3(X(k)).translation() - b.atPose3(X(k)).translation()))
+                   for k in range(K))
+
+    from_b = optimize(gb, sol, lm, prepare=builder.prepare)
+    from_o = optimize(gb, vals, lm, prepare=builder.prepare)
+    return ["### Why fg-isam2's final differs from fg-batch's on 1 km", "",
+            "fg-batch notes: " + "; ".join(bnotes) + ".", "",
+            "The pipe factors are found on each method's own solution (graphmap.graph.pipefactors): fg-batch "
+            "took a stretch as straight that fg-isam2's final did not (compare the two notes), so the two final "
+            "graphs differ. On fg-batch's final graph (error = sum of squared whitened residuals / 2):", "",
+            "| start | error at start | Levenberg-Marquardt on fg-batch's graph from there | "
+            "keyframes moved (max) | then from fg-batch's solution (max) |", "|---|---|---|---|---|",
+            f"| fg-batch's solution | {gb.error(sol):.4f} | {from_b.iterations} it., {from_b.final_error:.4f} | "
+            f"{dmax(from_b.values, sol):.3f} m | {dmax(from_b.values, sol):.3f} m |",
+            f"| fg-isam2's final | {gb.error(vals):.4f} | {from_o.iterations} it., {from_o.final_error:.4f} | "
+            f"{dmax(from_o.values, vals):.3f} m | {dmax(from_o.values, sol):.3f} m |", "",
+            f"Calibration [k, mount pitch, mount heading]: fg-batch {np.round(sol.atVector(CAL), 5).tolist()}, "
+            f"fg-isam2 {np.round(vals.atVector(CAL), 5).tolist()}. fg-batch's graph is nearly flat on 1 km: "
+            "solutions decimetres apart differ in error by ~1e-3, and fg-batch's LM stops inside that valley "
+            "(continuing it moves the keyframes as shown). A 1 cm agreement on 1 km needs fg-batch's LM "
+            "converged there and the straight-section decision made on the same solution; both are in "
+            "graphmap.graph / graphmap.solvers, outside fg-isam2.", ""]
 
 
 def main(argv=None) -> int:
@@ -179,15 +221,24 @@ def main(argv=None) -> int:
     if not args.skip_1km:
         run = _sim("pipe_1km.yaml")
         duration = float(run.imu.t_s[-1] - run.imu.t_s[0])
-        est, lives, wall = _replay(run)
+        sm = online.smoother_for(run)
+        lives = []
+        t0 = time.perf_counter()
+        est = online.run_stream(run, sm, progress=lives.append)
+        wall = time.perf_counter() - t0
         st = _update_stats(lives)
         agree = float("nan")
         t_batch = None
+        diag = []
         if not args.skip_1km_batch:
             t0 = time.perf_counter()
-            batch = graph.estimate(run)
+            go = GraphOptions()
+            builder = graph.make_builder(run, go)
+            gb, sol, bnotes, _ = graph.solve_pass(builder, go)
+            batch = graph.trajectory_from_solution(builder, gb, sol, go, bnotes, t0)
             t_batch = time.perf_counter() - t0
             agree = _agreement(est, batch)
+            diag = _mismatch(builder, gb, sol, sm, go, bnotes, est)
         ch = np.array([x.chainage_m for x in lives])
         u = np.array([x.update_time_s for x in lives]) * 1e3
         pull = np.array(["exit" not in x.gnss for x in lives])
@@ -208,7 +259,7 @@ def main(argv=None) -> int:
                           f"{np.percentile(u[sel], 95):.1f} | {u[sel].max():.1f} |")
         slope = np.polyfit(ch[pull], u[pull], 1)[0] if pull.sum() > 2 else float("nan")
         md += ["", f"Least-squares slope of the update time over the pull: {100 * slope:.2f} ms per 100 m.",
-               "Final estimate notes: " + "; ".join(est.notes), ""]
+               "Final estimate notes: " + "; ".join(est.notes), ""] + diag
         fig, axu = plt.subplots(figsize=(9, 4))
         axu.plot(ch[pull], u[pull], ".", ms=2, alpha=0.5, label="update time")
         k = 50

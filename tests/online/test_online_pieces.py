@@ -178,3 +178,44 @@ def test_replay_of_a_run_directory_writes_online_csv(run, tmp_path):
     assert text.splitlines()[0] == ",".join(online.ONLINE_CSV_COLUMNS)
     assert len(text.splitlines()) == len(lines) + 1
     assert est.method == "fg-isam2" and est.runtime_s > 0
+
+
+def test_calibration_chain_factors_are_the_batch_ones_on_c(run):
+    """With OnlineOptions.calibration_chain the odometer factors of increment i sit on C(i)
+    (tied C(i) = C(i+1)); each equals fg-batch's factor on the single C when C = C(i), and
+    the chain links hold (C(i) all equal to well below C's resolution)."""
+    import gtsam
+
+    sm = online.smoother_for(run)
+    for ev in events(run, sm.stationary_s):
+        if ev.t_s > 110.0:  # mid-pull, past the slip
+            break
+        if isinstance(ev, ImuEvent):
+            sm.add_imu(ev.t_s, ev.omega_b_rad_per_s, ev.f_b_m_per_s2)
+        elif isinstance(ev, OdometerEvent):
+            sm.add_odometer(ev.t_s, ev.count)
+        else:
+            sm.add_gnss(ev.fix, ev.t_s)
+    b = sm.builder
+    assert b.calibration_chain
+    est = sm._isam.calculateBestEstimate()
+    cal0 = est.atVector(gtsam.symbol("c", 0))
+    n_odo = n_link = 0
+    for f in sm._live_factors():
+        bf = b.batch_factor(f)
+        c_keys = [k for k in f.keys() if gtsam.Symbol(k).chr() == ord("c")]
+        if bf is None:
+            assert isinstance(f, gtsam.BetweenFactorVector) and len(c_keys) == 2
+            n_link += 1
+            continue
+        if bf is f or not c_keys:
+            continue
+        (ck,) = c_keys
+        assert gtsam.Symbol(ck).index() > 0
+        vals = gtsam.Values(est)
+        vals.update(gtsam.symbol("c", 0), est.atVector(ck))
+        assert bf.error(vals) == pytest.approx(f.error(est), rel=1e-9, abs=1e-12)
+        np.testing.assert_allclose(est.atVector(ck), cal0, rtol=0, atol=1e-7)
+        n_odo += 1
+    K = b.n_keyframes
+    assert n_link == K - 1 and n_odo == 2 * (K - 2)
