@@ -237,10 +237,10 @@ online:
   # back-substitutes in full. Until the exit fix every update turns the whole plan by a
   # little (heading drift), so at 1e-3 each update back-substituted the whole pass.
   # Measured (seed 1, final estimate identical): 0.3-scaled 1 km pipe median update 9 ->
-  # 33 ms over 300 m at 1e-3, 5 -> 15 ms at 1.0 (a busy machine: indicative); on the
-  # full 1 km the growth with chainage stays (4.9 -> 117 ms per 100 m): it comes from
-  # the re-eliminated top of the tree, which grows between full re-eliminations
-  # (sample_runs/benchmarks/online_benchmark.md).
+  # 33 ms over 300 m at 1e-3, 5 -> 15 ms at 1.0 (a busy machine: indicative). The growth
+  # that remained on the full 1 km came from the tree's shape (see
+  # chronological_ordering and calibration_chain;
+  # sample_runs/benchmarks/online_benchmark.md).
   wildfire_threshold: 1.0
   # A new odometer increment whose misfit to the IMU prediction is within this many
   # predicted sigmas (newest velocity, jitter, pulse) starts with its pulse fraction
