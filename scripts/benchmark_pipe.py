@@ -4,6 +4,7 @@ passes, control points. Results go to sample_runs/benchmarks/pipe_*.md.
     python scripts/benchmark_pipe.py --ablation --seeds 20   # W pipe with the slip: each contribution
     python scripts/benchmark_pipe.py --curved --seeds 20     # curved bore: sections must add no error
     python scripts/benchmark_pipe.py --km --seeds 5          # 1 km with control points every 200 m
+    python scripts/benchmark_pipe.py --gnss-floor --seeds 20 # sections alone vs the end fixes' sigma
 
 Errors are of the estimated IMU track against the simulator's truth trajectory at the
 output epochs (pass A, A -> B). The W pipe's run.yaml gets ``pipe_section_m: 6.0``
@@ -202,12 +203,40 @@ def km(seeds):
     return "\n".join(lines) + "\n"
 
 
+def gnss_floor(seeds):
+    """Single pass, straight sections alone, with the end fixes' vertical sigma varied: how
+    close the max vertical error comes to the floor the fixes set (their own error)."""
+    from graphmap.sim.config import SimGnss
+
+    base = load_sim_config(ROOT / "configs" / "thesis_w_pipe.yaml").gnss
+    lines = ["# Straight sections alone: max vertical error against the end-fix floor", "",
+             f"{len(seeds)} seeds, configs/thesis_w_pipe.yaml with the slip, pass A, straight sections on, joints off "
+             "(the issue-8 'sections alone' row), only the GNSS fixes' sigma changed (simulated noise and the sigma "
+             "in gnss.csv alike). Floor: the larger of the entry and exit fixes' own vertical error (nothing else "
+             "in a pass observes absolute height). `python scripts/benchmark_pipe.py --gnss-floor --seeds 20`.", "",
+             "| fixes' sigma e / n / u [m] | max vertical: median [m] | p90 | floor: median [m] | "
+             "median of (max vertical - floor) [m] | max horizontal: median [m] | RMS(err/sigma) e / n / u |",
+             "|---|---|---|---|---|---|---|"]
+    for sig in ((0.01, 0.01, 0.02), (0.01, 0.01, 0.01), (0.005, 0.005, 0.005)):
+        g = SimGnss(base.lever_arm_b_m, np.array(sig))
+        r = run_jobs([("thesis_w_pipe", s_, False, dict(joints=False), dict(gnss=g), 6.0) for s_ in seeds])
+        v = [x["max_v"] for x in r]
+        fv = [x["floor_v"] for x in r]
+        z = consistency(r)
+        lines.append(f"| {sig[0]:g} / {sig[1]:g} / {sig[2]:g} | {statistics.median(v):.4f} | {q(v, 90):.4f} | "
+                     f"{statistics.median(fv):.4f} | {statistics.median([a - b for a, b in zip(v, fv)]):.4f} | "
+                     f"{statistics.median([x['max_h'] for x in r]):.4f} | {z[0]:.2f} / {z[1]:.2f} / {z[2]:.2f} |")
+        print(lines[-1], flush=True)
+    return "\n".join(lines) + "\n"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--ablation", action="store_true")
     ap.add_argument("--curved", action="store_true")
     ap.add_argument("--km", action="store_true")
+    ap.add_argument("--gnss-floor", action="store_true", help="sections alone against the end fixes' sigma")
     a = ap.parse_args()
     seeds = list(range(1, a.seeds + 1))
     OUT.mkdir(parents=True, exist_ok=True)
@@ -217,6 +246,8 @@ def main() -> None:
         (OUT / "pipe_curved.md").write_text(curved(seeds))
     if a.km:
         (OUT / "pipe_1km.md").write_text(km(seeds))
+    if a.gnss_floor:
+        (OUT / "pipe_gnss_floor.md").write_text(gnss_floor(seeds))
 
 
 if __name__ == "__main__":
