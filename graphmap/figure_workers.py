@@ -18,12 +18,17 @@ from __future__ import annotations
 import logging
 import multiprocessing as mp
 import traceback
+from typing import Callable
 
 from graphmap.plots import method_figure_stems, method_png
 
 log = logging.getLogger(__name__)
 
-DEFAULT_WORKERS = 2  # the figures of one method split over two processes (this machine class has 2 cores)
+# One worker: it imports matplotlib on the second core while the estimate runs, then draws
+# while the caller writes the other outputs. Measured on the 30 m run (2-core machine):
+# 1.98 s in process, 1.76 s with one worker, 1.72 s with two on an idle machine - but two
+# cost 0.3 s more than none when another job held a core (they compete with the estimate).
+DEFAULT_WORKERS = 1
 # figures by drawing cost (the error figure has two panels), so the slowest go first
 _COST_ORDER = ("error_chainage", "plan", "profile", "uncertainty", "robust_weights")
 
@@ -57,6 +62,7 @@ class FigureWorkers:
     def __init__(self, workers: int = DEFAULT_WORKERS):
         self._procs = []
         self._conns = []
+        self._pending = None  # the collect function of the last submission, until called
         if workers <= 0 or "fork" not in mp.get_all_start_methods():
             return
         ctx = mp.get_context("fork")
@@ -76,9 +82,20 @@ class FigureWorkers:
 
     def method_pngs(self, cl, run, m, est) -> dict[str, bytes]:
         """PNG bytes of every figure of ``graphmap.plots.method_figure_stems``, by stem."""
+        return self.submit(cl, run, m, est)()
+
+    def submit(self, cl, run, m, est) -> Callable[[], dict[str, bytes]]:
+        """Start drawing a method's figures; the returned function waits for them and
+        returns ``method_pngs``' result (the caller can write other files meanwhile). Without
+        workers the figures are drawn when it is called."""
         stems = method_figure_stems(cl, m, est)
         if not self._conns:
-            return {stem: method_png(stem, cl, run, m, est) for stem in stems}
+            return lambda: {stem: method_png(stem, cl, run, m, est) for stem in stems}
+        if self._pending is not None:  # a submission nobody collected (its caller failed): drain it
+            try:
+                self._pending()
+            except RuntimeError:
+                pass
         jobs = sorted(stems, key=lambda s: _COST_ORDER.index(s) if s in _COST_ORDER else len(_COST_ORDER))
         per_worker = [jobs[i::len(self._conns)] for i in range(len(self._conns))]
         # one message each way per worker and method: a worker's reply never waits on a
@@ -86,22 +103,31 @@ class FigureWorkers:
         busy = [(conn, mine) for conn, mine in zip(self._conns, per_worker) if mine]
         for conn, mine in busy:
             conn.send((mine, (cl, run, m, est)))
-        out: dict[str, bytes] = {}
-        errors = []
-        for conn, _ in busy:
-            try:
-                reply = conn.recv()
-            except EOFError:
-                raise RuntimeError("a figure worker process exited unexpectedly") from None
-            for stem, png, error in reply:
-                if error is not None:
-                    errors.append(f"drawing figure {stem!r} failed in a worker process:\n{error}")
-                out[stem] = png
-        if errors:
-            raise RuntimeError(errors[0])
-        return {stem: out[stem] for stem in stems}
+
+        def collect() -> dict[str, bytes]:
+            if self._pending is not collect:
+                raise RuntimeError("figures already collected")
+            self._pending = None
+            out: dict[str, bytes] = {}
+            errors = []
+            for conn, _ in busy:
+                try:
+                    reply = conn.recv()
+                except EOFError:
+                    raise RuntimeError("a figure worker process exited unexpectedly") from None
+                for stem, png, error in reply:
+                    if error is not None:
+                        errors.append(f"drawing figure {stem!r} failed in a worker process:\n{error}")
+                    out[stem] = png
+            if errors:
+                raise RuntimeError(errors[0])
+            return {stem: out[stem] for stem in stems}
+
+        self._pending = collect
+        return collect
 
     def close(self) -> None:
+        self._pending = None
         for conn in self._conns:
             try:
                 conn.send(None)

@@ -191,11 +191,16 @@ def write_method_outputs(out_dir: str | Path, run: Run, est: TrajectoryEstimate,
     """Write all deliverables of ``est`` on ``run`` into ``out_dir`` atomically (the
     directory appears complete or not at all; an existing one is replaced). Returns
     ``out_dir``. ``figure_workers``: a ``graphmap.figure_workers.FigureWorkers`` to draw
-    the figures in (default: drawn here)."""
+    the figures in while the other files are written (default: drawn here)."""
     out_dir = Path(out_dir)
     cl = centreline(est, run.config.output.crs)
     m = metrics(est, run, cl=cl)
     name = run.config.name
+    draw = None
+    if figures:
+        from graphmap.figure_workers import FigureWorkers  # matplotlib only when figures are wanted
+
+        draw = (figure_workers or FigureWorkers(workers=0)).submit(cl, run, m, est)
     with atomic_directory(out_dir) as tmp:
         files = [CENTRELINE_CSV, CENTRELINE_GEOJSON, CENTRELINE_KML]
         write_centreline_csv(tmp / CENTRELINE_CSV, cl)
@@ -206,18 +211,10 @@ def write_method_outputs(out_dir: str | Path, run: Run, est: TrajectoryEstimate,
             files.append(METRICS_JSON)
         write_resolved_config(tmp / RESOLVED_CONFIG, resolved_config)
         files.append(RESOLVED_CONFIG)
-        pngs: dict[str, bytes] = {}
-        if figures:
-            from graphmap.figure_workers import FigureWorkers  # matplotlib only when figures are wanted
-
-            if figure_workers is not None:
-                pngs = figure_workers.method_pngs(cl, run, m, est)
-            else:
-                with FigureWorkers(workers=0) as here:
-                    pngs = here.method_pngs(cl, run, m, est)
-            for stem, png in pngs.items():
-                (tmp / f"{stem}.png").write_bytes(png)
-                files.append(f"{stem}.png")
+        pngs: dict[str, bytes] = draw() if draw is not None else {}  # drawn meanwhile by the workers
+        for stem, png in pngs.items():
+            (tmp / f"{stem}.png").write_bytes(png)
+            files.append(f"{stem}.png")
         from graphmap.report import render_report
         files.append(REPORT_HTML)
         atomic_write_text(tmp / REPORT_HTML, render_report(

@@ -79,9 +79,12 @@ def thin(n: int, *ys: np.ndarray, max_points: int = MAX_PLOT_POINTS) -> np.ndarr
     return np.unique(np.concatenate(keep))
 
 
+PNG_COMPRESS_LEVEL = 3  # zlib level: 6 (the default) took 50 ms more for five figures, 10 % smaller
+
+
 def png_bytes(fig: Figure) -> bytes:
     buf = _stdio.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI)
+    fig.savefig(buf, format="png", dpi=DPI, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
     return buf.getvalue()
 
 

@@ -57,3 +57,15 @@ def test_replies_larger_than_a_pipe_buffer_come_through(monkeypatch):
     with fw.FigureWorkers(workers=2) as workers:
         got = workers.method_pngs(cl, run, m, est)
     assert {k: len(v) for k, v in got.items()} == {k: len(k) * 400_000 for k in got}
+
+
+def test_an_uncollected_submission_does_not_leak_into_the_next():
+    """A caller that fails between submit and collect (e.g. an output that cannot be
+    written) leaves a reply in the pipe; the next submission must not read it as its own."""
+    cl, run, m, est = _results()
+    with fw.FigureWorkers(workers=1) as workers:
+        workers.submit(cl, run, m, est)  # never collected
+        cl2 = centreline(make_estimate(run, (0.5, -0.2, 0.0), sigma=0.1), run.config.output.crs)
+        got = workers.method_pngs(cl2, run, m, est)
+    with fw.FigureWorkers(workers=0) as here:
+        assert got == here.method_pngs(cl2, run, m, est)

@@ -116,6 +116,7 @@ def preintegrate_wheel(omega_nb_b_rad_per_s: np.ndarray, f_b_m_per_s2: np.ndarra
         tr_v = np.zeros((K, n + 1, 3))
         tr_p = np.zeros((K, n + 1, 3))
         tr_R[:, 0] = dR
+    step = exp_so3(omega * dt[..., None])  # (K, n, 3, 3): each sample's rotation, all at once
     for m in range(n):
         h = dt[:, m]
         h1 = h[:, None]
@@ -125,7 +126,7 @@ def preintegrate_wheel(omega_nb_b_rad_per_s: np.ndarray, f_b_m_per_s2: np.ndarra
         dv1 = dv + a_n * h1
         dp = dp + dv * h1 + 0.5 * a_n * h1 * h1
         dv_H_ba1 = dv_H_ba - dR * h2
-        dR1 = dR @ exp_so3(omega[:, m] * h1)
+        dR1 = dR @ step[:, m]
         dRt1 = np.swapaxes(dR1, 1, 2)
         A += 0.5 * (dRt0 + dRt1) * h2
         B += 0.5 * (dRt0 * tau[:, None, None] + dRt1 * (tau + h)[:, None, None]) * h2

@@ -56,11 +56,12 @@ class LMResult:
 def _damping_graph(dims: dict[int, int], lam: float) -> gtsam.GaussianFactorGraph:
     g = gtsam.GaussianFactorGraph()
     s = math.sqrt(lam)
-    models = {}
+    blocks = {}  # by dimension: (sqrt(lambda) I, 0, unit noise), shared by the variables
     for key, d in dims.items():
-        if d not in models:
-            models[d] = gtsam.noiseModel.Unit.Create(d)
-        g.push_back(gtsam.JacobianFactor(key, s * np.eye(d), np.zeros(d), models[d]))
+        if d not in blocks:
+            blocks[d] = (s * np.eye(d), np.zeros(d), gtsam.noiseModel.Unit.Create(d))
+        A, b, model = blocks[d]
+        g.push_back(gtsam.JacobianFactor(key, A, b, model))
     return g
 
 
