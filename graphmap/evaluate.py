@@ -334,24 +334,53 @@ def _consistency(es: ErrorSet | None) -> Consistency | None:
                        count=int(ok.sum()))
 
 
-def nearest_on_polyline(points: np.ndarray, line: np.ndarray, chunk: int = 256) -> np.ndarray:
-    """For each point (K, 3), the nearest point (K, 3) on the polyline ``line`` (M, 3)."""
+def _nearest_on_segments(p: np.ndarray, a: np.ndarray, ab: np.ndarray, ab2: np.ndarray):
+    """Nearest points q (K, 3) and squared distances (K,) of points p (K, 3) on segments
+    a + u ab, u in [0, 1], given per point: a, ab (K, S, 3), ab2 (K, S)."""
+    u = np.clip(np.einsum("ksi,ksi->ks", p[:, None, :] - a, ab) / ab2, 0.0, 1.0)
+    q = a + u[..., None] * ab
+    d2 = np.einsum("ksi,ksi->ks", q - p[:, None, :], q - p[:, None, :])
+    k = np.argmin(d2, axis=1)
+    rows = np.arange(len(p))
+    return q[rows, k], d2[rows, k]
+
+
+def nearest_on_polyline(points: np.ndarray, line: np.ndarray, block: int = 64) -> np.ndarray:
+    """For each point (K, 3), the nearest point (K, 3) on the polyline ``line`` (M, 3).
+
+    Exact, without testing every point against every segment (1e4 x 1e4 on a 1 km pipe
+    took 45 s): the segments are grouped in blocks of ``block`` with bounding boxes; each
+    point is first measured against the block whose box is nearest, then only against
+    blocks whose box is closer than the best distance found so far."""
     pts = np.asarray(points, float)
     line = np.asarray(line, float)
     if len(line) == 1:
         return np.repeat(line, len(pts), axis=0)
-    a, b = line[:-1], line[1:]
+    a_all, b_all = line[:-1], line[1:]
+    n_seg = len(a_all)
+    n_blk = -(-n_seg // block)
+    pad = n_blk * block - n_seg  # repeat the last segment to fill the last block
+    a = np.concatenate([a_all, np.repeat(a_all[-1:], pad, axis=0)]).reshape(n_blk, block, 3)
+    b = np.concatenate([b_all, np.repeat(b_all[-1:], pad, axis=0)]).reshape(n_blk, block, 3)
     ab = b - a
-    ab2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
-    out = np.empty_like(pts)
-    for s in range(0, len(pts), chunk):
-        p = pts[s:s + chunk, None, :]  # (c, 1, 3)
-        u = np.clip(np.einsum("cij,ij->ci", p - a, ab) / ab2, 0.0, 1.0)  # (c, M-1)
-        q = a + u[..., None] * ab  # (c, M-1, 3)
-        d2 = np.einsum("cij,cij->ci", q - p, q - p)
-        k = np.argmin(d2, axis=1)
-        out[s:s + chunk] = q[np.arange(len(k)), k]
-    return out
+    ab2 = np.maximum(np.einsum("jsi,jsi->js", ab, ab), 1e-18)
+    lo = np.minimum(a, b).min(axis=1)  # (n_blk, 3) boxes
+    hi = np.maximum(a, b).max(axis=1)
+    gap = np.maximum(np.maximum(lo[None] - pts[:, None], pts[:, None] - hi[None]), 0.0)
+    lb2 = np.einsum("kji,kji->kj", gap, gap)  # (K, n_blk) lower bounds of the squared distance
+    first = np.argmin(lb2, axis=1)
+    best_q, best_d2 = _nearest_on_segments(pts, a[first], ab[first], ab2[first])
+    for j in range(n_blk):
+        idx = np.flatnonzero((lb2[:, j] < best_d2) & (first != j))
+        if len(idx) == 0:
+            continue
+        n = len(idx)
+        q, d2 = _nearest_on_segments(pts[idx], np.broadcast_to(a[j], (n, block, 3)),
+                                     np.broadcast_to(ab[j], (n, block, 3)), np.broadcast_to(ab2[j], (n, block)))
+        better = d2 < best_d2[idx]
+        best_q[idx[better]] = q[better]
+        best_d2[idx[better]] = d2[better]
+    return best_q
 
 
 def _cross_track(run: Run, cl: Centreline) -> CrossTrack | None:

@@ -362,3 +362,19 @@ def test_simulated_truth_as_estimate_has_no_error():
     # the IMU between the wheel sets cuts the joints' corners by at most a couple of cm
     assert m.cross_track.horizontal_max_m < 0.02
     assert abs(centreline(est).length_m - m.pipe_length_m) < 0.05
+
+
+@pytest.mark.parametrize("M, K", [(2, 40), (70, 300), (700, 900)])
+def test_nearest_on_polyline_equals_brute_force(M, K):
+    """The block-pruned search finds the nearest point as testing every segment does (the
+    distance; the point itself may differ only where two are equally near)."""
+    rng = np.random.default_rng(M)
+    line = np.cumsum(rng.standard_normal((M, 3)), axis=0)
+    pts = line[rng.integers(0, M, K)] + 2.0 * rng.standard_normal((K, 3))
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    u = np.clip(np.einsum("ksi,si->ks", pts[:, None, :] - a, ab) / np.einsum("si,si->s", ab, ab), 0.0, 1.0)
+    q = a + u[..., None] * ab
+    d_brute = np.min(np.linalg.norm(q - pts[:, None, :], axis=2), axis=1)
+    d = np.linalg.norm(nearest_on_polyline(pts, line) - pts, axis=1)
+    np.testing.assert_allclose(d, d_brute, atol=1e-12)
