@@ -10,13 +10,16 @@ calling process. Where worker processes cannot be forked (platforms without
 
 Workers are plain ``multiprocessing`` processes fed over pipes (no threads in the
 parent, so forking after gtsam is loaded is safe); they exit on ``close()`` or with
-the parent.
+the parent. Each job is split with a twin the worker forks for it, so that the
+figures are drawn on two cores once the estimate no longer needs one.
 """
 
 from __future__ import annotations
 
 import logging
 import multiprocessing as mp
+import os
+import pickle
 import traceback
 from typing import Callable
 
@@ -25,15 +28,56 @@ from graphmap.plots import method_figure_stems, method_png
 log = logging.getLogger(__name__)
 
 # One worker: it imports matplotlib on the second core while the estimate runs, then draws
-# while the caller writes the other outputs. Measured on the 30 m run (2-core machine):
-# 1.98 s in process, 1.76 s with one worker, 1.72 s with two on an idle machine - but two
-# cost 0.3 s more than none when another job held a core (they compete with the estimate).
+# (with a twin forked for the job, see _render_split) while the caller writes the other
+# outputs. Measured on the 30 m run (2-core machine, before the twin): 1.98 s in process,
+# 1.76 s with one worker, 1.72 s with two on an idle machine - but two cost 0.3 s more than
+# none when another job held a core (two workers compete with the estimate).
 DEFAULT_WORKERS = 1
 # figures by drawing cost (the error figure has two panels), so the slowest go first
 _COST_ORDER = ("error_chainage", "plan", "profile", "uncertainty", "robust_weights")
 
 
-def _worker(conn) -> None:
+def _render(stems, args) -> list:
+    """[(stem, png or None, traceback or None), ...] for the stems, drawn here."""
+    reply = []
+    for stem in stems:
+        try:
+            reply.append((stem, method_png(stem, *args), None))
+        except Exception:  # the parent re-raises it with the worker's traceback
+            reply.append((stem, None, traceback.format_exc()))
+    return reply
+
+
+def _render_split(stems, args) -> list:
+    """As ``_render``, with every other figure drawn by a twin forked off here: by now
+    matplotlib is imported and the parent is waiting, so the two draw on two cores
+    without competing with the estimate (a second long-lived worker did)."""
+    theirs = stems[1::2]
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the twin: draw, hand the reply over, leave without cleanup of the parent's state
+        status = 0
+        try:
+            os.close(r)
+            with os.fdopen(w, "wb") as f:
+                pickle.dump(_render(theirs, args), f, protocol=pickle.HIGHEST_PROTOCOL)
+        except BaseException:
+            status = 1
+        finally:
+            os._exit(status)
+    os.close(w)
+    reply = _render(stems[0::2], args)
+    try:
+        with os.fdopen(r, "rb") as f:  # after drawing ours: the twin may block on a full pipe till then
+            reply += pickle.load(f)
+    except EOFError:
+        reply += [(stem, None, "the process drawing it exited unexpectedly") for stem in theirs]
+    finally:
+        os.waitpid(pid, 0)
+    return reply
+
+
+def _worker(conn, split: bool) -> None:
     """Worker loop: import matplotlib (while the parent estimates), then render jobs
     (stems, args) into one reply [(stem, png or None, traceback or None), ...]."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401  (the import is the point)
@@ -47,28 +91,27 @@ def _worker(conn) -> None:
         if job is None:
             return
         stems, args = job
-        reply = []
-        for stem in stems:
-            try:
-                reply.append((stem, method_png(stem, *args), None))
-            except Exception:  # the parent re-raises it with the worker's traceback
-                reply.append((stem, None, traceback.format_exc()))
-        conn.send(reply)
+        conn.send(_render_split(stems, args) if split and len(stems) > 1 else _render(stems, args))
 
 
 class FigureWorkers:
     """Context manager: ``with FigureWorkers() as fw: ... fw.method_pngs(cl, run, m, est)``."""
 
-    def __init__(self, workers: int = DEFAULT_WORKERS):
+    def __init__(self, workers: int = DEFAULT_WORKERS, split: bool | None = None):
+        """``workers`` long-lived processes (0: draw in the caller). ``split``: each worker
+        forks a twin per job to draw half of it (default: when the machine has two or more
+        CPUs)."""
         self._procs = []
         self._conns = []
         self._pending = None  # the collect function of the last submission, until called
         if workers <= 0 or "fork" not in mp.get_all_start_methods():
             return
         ctx = mp.get_context("fork")
+        if split is None:
+            split = (os.cpu_count() or 1) >= 2
         for _ in range(workers):
             parent, child = ctx.Pipe()
-            proc = ctx.Process(target=_worker, args=(child,), daemon=True)
+            proc = ctx.Process(target=_worker, args=(child, split), daemon=True)
             proc.start()
             child.close()
             self._procs.append(proc)

@@ -1,7 +1,7 @@
 """Benchmark of the factor-graph batch smoother (issue 7) on the simulated reference pipe.
 
     python scripts/benchmark_fg.py --seeds 20                 # accuracy, consistency, calibration
-    python scripts/benchmark_fg.py --speed                    # 30 m run: load + solve + write; 1 km run
+    python scripts/benchmark_fg.py --speed                    # `graphmap run` end to end: 30 m and 1 km runs
     python scripts/benchmark_fg.py --keyframes 0.5 1 2 --seeds 5   # keyframe interval study
     python scripts/benchmark_fg.py --km-seeds 1 2 3 4          # configs/pipe_1km.yaml per seed
 
@@ -15,8 +15,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import resource
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -160,48 +162,76 @@ def _plot(results, path):
     plt.close(fig)
 
 
-def speed(repeats: int, km: bool):
+def _cli_run(run_dir: Path, out: Path, method: str, figure_workers: int) -> float:
+    """Wall time [s] of ``graphmap run`` as a fresh process (interpreter start, imports,
+    load, estimate, every output, exit)."""
+    cmd = [sys.executable, "-m", "graphmap.cli", "-q", "run", str(run_dir), "--out", str(out),
+           "--method", method, "--figure-workers", str(figure_workers)]
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, cwd=ROOT)
+    return time.perf_counter() - t0
+
+
+def _loadavg() -> str:
+    try:
+        return " / ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        return "n/a"
+
+
+def speed(repeats: int, km: bool, km_seeds=(1, 2, 3)):
+    """`graphmap run` end to end as fresh processes: on the 30 m run fg-batch (figures in
+    one worker process, the default; in the main process; in two workers) and ekf-tc-robust-fb,
+    interleaved repeat by repeat so that they see the same machine; on 1 km runs
+    (configs/pipe_1km.yaml) fg-batch's wall time and the child's peak RSS."""
     from graphmap.io import write_run
-    from graphmap.pipeline import run_method
-    from graphmap.io import load_run
     cfg = load_sim_config(CONFIG)
-    lines = ["# fg-batch speed", ""]
+    cases = (("fg-batch", 1), ("fg-batch", 0), ("fg-batch", 2), ("ekf-tc-robust-fb", 1))
+    lines = ["# `graphmap run` speed", "",
+             f"`python scripts/benchmark_fg.py --speed --repeats {repeats}`: each run a fresh process "
+             "(`python -m graphmap.cli run RUN --out OUT --method M --figure-workers N`: interpreter start, "
+             "imports, load, estimate, all outputs incl. 5 figures and report.html), wall clock; the cases "
+             "interleaved repeat by repeat. The machine has 2 cores shared with other jobs: load average "
+             f"before {_loadavg()}.", ""]
     with tempfile.TemporaryDirectory() as tmp:
-        run_dir = write_run(simulate(cfg, seed=1).forward, Path(tmp) / "run")
-        totals, loads, ests = [], [], []
+        run = simulate(cfg, seed=1).forward
+        run_dir = write_run(run, Path(tmp) / "run")
+        times = {c: [] for c in cases}
         for i in range(repeats):
-            out = Path(tmp) / f"out{i}"
-            t0 = time.perf_counter()
-            run = load_run(run_dir)
-            t1 = time.perf_counter()
-            est = graph.estimate(run)
-            t2 = time.perf_counter()
-            loads.append(t1 - t0)
-            ests.append(t2 - t1)
-            t0 = time.perf_counter()
-            run_method(run_dir, out, "fg-batch")
-            totals.append(time.perf_counter() - t0)
-        lines.append(f"30 m / 160 s run ({len(run.imu.t_s)} IMU samples), {repeats} repeats, one process: "
-                     f"`pipeline.run_method` (load + solve + write all outputs incl. figures) median "
-                     f"{statistics.median(totals):.2f} s (min {min(totals):.2f}); load_run median "
-                     f"{statistics.median(loads):.2f} s; estimate() median {statistics.median(ests):.2f} s "
-                     f"(its own runtime_s {est.runtime_s:.2f} s).")
+            for c in cases:
+                times[c].append(_cli_run(run_dir, Path(tmp) / f"out-{c[0]}-{c[1]}", *c))
+        survey_s = float(run.imu.t_s[-1] - run.imu.t_s[0])
+        lines += [f"## 30 m run (configs/thesis_w_pipe.yaml, seed 1: {survey_s:.0f} s survey, "
+                  f"{len(run.imu.t_s)} IMU samples)", "",
+                  "| method | figure workers | runs [s] | median [s] | survey time / median |", "|---|---|---|---|---|"]
+        for (m, w), ts in times.items():
+            med = statistics.median(ts)
+            lines.append(f"| {m} | {w} | {', '.join(f'{t:.2f}' for t in ts)} | {med:.2f} | {survey_s / med:.0f}x |")
+        lines += ["", f"Load average after: {_loadavg()}. Target (issue 7): >= 100x faster than the survey "
+                  f"(<= 1.5 s for a 150 s run; {survey_s / 100:.2f} s for this {survey_s:.0f} s one).", ""]
     if km:
-        factor = 1000.0 / 30.0
-        big = dataclasses.replace(cfg.with_length_scaled(factor), return_pass=False,
-                                  odometer=dataclasses.replace(cfg.odometer, slips_s=((96.0, 102.0),)))
-        t0 = time.perf_counter()
-        run = simulate(big, seed=1).forward
-        t1 = time.perf_counter()
-        est = graph.estimate(run)
-        t2 = time.perf_counter()
-        e, _ = _errors(run, est)
-        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-        lines.append(f"1 km run ({run.imu.t_s[-1]:.0f} s, {len(run.imu.t_s)} IMU samples): simulate "
-                     f"{t1 - t0:.1f} s, estimate() {t2 - t1:.1f} s; peak RSS of the process {rss:.0f} MB; "
-                     f"max horizontal error {np.max(np.hypot(e[:, 0], e[:, 1])):.2f} m, vertical "
-                     f"{np.max(np.abs(e[:, 2])):.2f} m. Notes: {'; '.join(est.notes)}")
+        big = dataclasses.replace(load_sim_config(ROOT / "configs" / "pipe_1km.yaml"), return_pass=False)
+        lines += ["## 1 km run (configs/pipe_1km.yaml, forward pass), fg-batch", "",
+                  "| seed | survey [s] | IMU samples | `graphmap run` wall [s] | peak RSS of the process [MB] |",
+                  "|---|---|---|---|---|"]
+        for seed in km_seeds:
+            with tempfile.TemporaryDirectory() as tmp:
+                run = simulate(big, seed=seed).forward
+                run_dir = write_run(run, Path(tmp) / "run")
+                cmd = [sys.executable, str(Path(__file__).resolve()), "--child-rss", str(run_dir),
+                       str(Path(tmp) / "out")]
+                wall, rss = (float(x) for x in subprocess.run(cmd, check=True, capture_output=True,
+                                                              text=True).stdout.split())
+                lines.append(f"| {seed} | {run.imu.t_s[-1] - run.imu.t_s[0]:.0f} | {len(run.imu.t_s)} | {wall:.1f} | "
+                             f"{rss:.0f} |")
+        lines += ["", "Target (issue 7): <= 30 s and <= 4 GB."]
     return "\n".join(lines) + "\n"
+
+
+def _child_rss(run_dir: str, out: str) -> None:
+    """Print the wall time of one `graphmap run` child and that child's peak RSS [MB]."""
+    t = _cli_run(Path(run_dir), Path(out), "fg-batch", 1)
+    print(f"{t:.3f} {resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0:.1f}")
 
 
 def km_runs(seeds) -> str:
@@ -243,7 +273,11 @@ def main(argv=None):
                     "(writes fg_speed_1km.md)")
     ap.add_argument("--option", action="append", default=[], help="GraphOptions override key=value")
     ap.add_argument("--out", default=str(OUT), help="directory for the .md and .png results")
+    ap.add_argument("--child-rss", nargs=2, metavar=("RUN_DIR", "OUT_DIR"), help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
+    if a.child_rss:
+        _child_rss(*a.child_rss)
+        return
     _set_out(a.out)
     OUT.mkdir(parents=True, exist_ok=True)
     opts = {}

@@ -23,13 +23,14 @@ def _results():
     return cl, run, metrics(est, run, cl=cl), est
 
 
-def test_workers_draw_the_same_bytes_as_the_calling_process():
+@pytest.mark.parametrize("n_workers, split", [(2, False), (1, True), (2, True)])
+def test_workers_draw_the_same_bytes_as_the_calling_process(n_workers, split):
     cl, run, m, est = _results()
     with fw.FigureWorkers(workers=0) as here:
         expected = here.method_pngs(cl, run, m, est)
     assert list(expected) == ["plan", "profile", "error_chainage", "uncertainty", "robust_weights"]
-    with fw.FigureWorkers(workers=2) as workers:
-        assert len(workers._procs) == 2
+    with fw.FigureWorkers(workers=n_workers, split=split) as workers:
+        assert len(workers._procs) == n_workers
         got = workers.method_pngs(cl, run, m, est)
         again = workers.method_pngs(cl, run, m, est)  # workers serve more than one method
         procs = list(workers._procs)
@@ -44,7 +45,7 @@ def test_a_failing_figure_raises_with_the_workers_traceback(monkeypatch):
         raise ValueError(f"cannot draw {stem}")
 
     monkeypatch.setattr(fw, "method_png", broken)  # the forked workers inherit it
-    with fw.FigureWorkers(workers=1) as workers:
+    with fw.FigureWorkers(workers=1, split=True) as workers:  # the twin inherits it too
         with pytest.raises(RuntimeError, match=r"(?s)failed in a worker process.*ValueError: cannot draw"):
             workers.method_pngs(cl, run, m, est)
 
@@ -54,7 +55,7 @@ def test_replies_larger_than_a_pipe_buffer_come_through(monkeypatch):
     worker gets one job message and sends one reply, so neither side waits on the other."""
     cl, run, m, est = _results()
     monkeypatch.setattr(fw, "method_png", lambda stem, *args: stem.encode() * 400_000)
-    with fw.FigureWorkers(workers=2) as workers:
+    with fw.FigureWorkers(workers=1, split=True) as workers:  # the twin's reply crosses an os.pipe
         got = workers.method_pngs(cl, run, m, est)
     assert {k: len(v) for k, v in got.items()} == {k: len(k) * 400_000 for k in got}
 
