@@ -130,11 +130,19 @@ fg:
   section_min_length_m: 3.0
   # ... and turning by less than this between their first and last metre.
   section_max_turn_rad: 0.008726646259971648
-  # With run.yaml pipe_section_m: consecutive detected bends a whole number of pipe
-  # lengths apart are joints; the track's arc length between them is constrained to that
-  # length (calibrates the odometer scale without the GNSS ends). The simulator has no
-  # joint shocks: bends (concentrated rotations) stand for the joints.
+  # With run.yaml pipe_section_m: detected joints a whole number of pipe lengths apart
+  # are chainage checkpoints; the track's arc length between them is constrained to that
+  # length (calibrates the odometer scale without the GNSS ends). The joints are found
+  # as joint_events says (the reference simulation has bends at its joints and no jolts;
+  # configs/straight_joints.yaml has jolts and no bends).
   joints: true
+  # Where the joints come from: "shocks" (the jolts of the wheel sets crossing the
+  # sockets, graphmap.shocks; they find joints on straight runs), "bends" (consecutive
+  # bends a whole number of pipe lengths apart), or "auto" (shocks where at least two
+  # pair up, else bends).
+  joint_events: auto
+  # A shock is a lateral/vertical jolt of at least this (and 10x the noise level).
+  shock_min_peak_m_per_s2: 1.0
   # 1-sigma of the arc length between two joints (joint location on the estimate).
   joint_sigma_m: 0.01
   joint_kernel: tukey

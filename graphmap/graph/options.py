@@ -152,10 +152,18 @@ class GraphOptions:
     section_max_turn_rad: float = 0.5 * DEG
     """... and turning by less than this between their first and last metre."""
     joints: bool = True
-    """With run.yaml pipe_section_m: consecutive detected bends a whole number of pipe
-    lengths apart are joints; the track's arc length between them is constrained to
-    that length (calibrates the odometer scale without the GNSS ends). The simulator
-    has no joint shocks: bends (concentrated rotations) stand for the joints."""
+    """With run.yaml pipe_section_m: detected joints a whole number of pipe lengths
+    apart are chainage checkpoints; the track's arc length between them is constrained to
+    that length (calibrates the odometer scale without the GNSS ends). The joints are
+    found as joint_events says (the reference simulation has bends at its joints and no
+    jolts; configs/straight_joints.yaml has jolts and no bends)."""
+    joint_events: str = "auto"
+    """Where the joints come from: "shocks" (the jolts of the wheel sets crossing the
+    sockets, graphmap.shocks; they find joints on straight runs), "bends" (consecutive
+    bends a whole number of pipe lengths apart), or "auto" (shocks where at least two
+    pair up, else bends)."""
+    shock_min_peak_m_per_s2: float = 1.0
+    """A shock is a lateral/vertical jolt of at least this (and 10x the noise level)."""
     joint_sigma_m: float = 0.01
     """1-sigma of the arc length between two joints (joint location on the estimate)."""
     joint_kernel: str = "tukey"
@@ -210,6 +218,8 @@ class GraphOptions:
                              f"{', '.join(QUANTISATION)}")
         if self.imu_samples not in ("instant", "average"):
             raise ValueError(f"imu_samples: {self.imu_samples!r} is not instant or average")
+        if self.joint_events not in ("auto", "shocks", "bends"):
+            raise ValueError(f"joint_events: {self.joint_events!r} is not auto, shocks or bends")
         if self.nonholonomic_point not in ("imu", "wheel"):
             raise ValueError(f"nonholonomic_point: {self.nonholonomic_point!r} is not imu or wheel")
         if not self.keyframe_interval_s > 0:

@@ -45,7 +45,8 @@ from graphmap.factors.straightness import (arc_length_factor, axis_on_line_facto
 from graphmap.geodesy import R_bo_from_mount
 from graphmap.graph.densify import densify
 from graphmap.graph.sections import (JointCheckpoint, SectionDetection, SectionSettings, StraightSection,
-                                     detect_sections, joint_checkpoints)
+                                     detect_sections, joint_checkpoints, shock_checkpoints)
+from graphmap.shocks import ShockSettings, at_chainage, detect_shocks
 
 log = logging.getLogger(__name__)
 
@@ -139,6 +140,22 @@ def polyline_subset(p_n_m: np.ndarray, tolerance_m: float) -> np.ndarray:
     return np.flatnonzero(keep)
 
 
+def joint_events(builder, tr: PassTrack, detection: SectionDetection, pipe_len: float, o):
+    """(joint checkpoints, "shocks" or "bends"): from the accelerometer's shocks at the
+    joints (``graphmap.shocks``) when ``joint_events`` is "shocks", or "auto" and at
+    least one pair of shocks is a whole number of pipe lengths apart; else from the
+    detected bends."""
+    if o.joint_events in ("auto", "shocks"):
+        imu = builder.run.imu
+        shocks = at_chainage(detect_shocks(imu.t_s, imu.f_b_m_per_s2, builder.stationary_s,
+                                           ShockSettings(min_peak_m_per_s2=o.shock_min_peak_m_per_s2)),
+                             tr.t_s, tr.s_m)
+        cps = shock_checkpoints(shocks, pipe_len, section_settings(o))
+        if cps or o.joint_events == "shocks":
+            return cps, "shocks"
+    return joint_checkpoints(detection.bends, pipe_len, section_settings(o)), "bends"
+
+
 def section_settings(o) -> SectionSettings:
     return SectionSettings(straight_max_curvature_rad_per_m=o.section_max_curvature_rad_per_m,
                            min_length_m=o.section_min_length_m, max_turn_rad=o.section_max_turn_rad,
@@ -230,7 +247,7 @@ def pipe_factors(builder, values: gtsam.Values, options, cal_key: int,
                          f"(too short or turning)")
     pipe_len = builder.run.config.pipe_section_m
     if o.joints and detection is not None and pipe_len:
-        cps = joint_checkpoints(detection.bends, pipe_len, section_settings(o))
+        cps, source = joint_events(builder, tr, detection, pipe_len, o)
         noise = block_robust(o.joint_kernel, o.joint_kernel_threshold,
                              gtsam.noiseModel.Isotropic.Sigma(1, o.joint_sigma_m))
         for cp in cps:
@@ -248,11 +265,11 @@ def pipe_factors(builder, values: gtsam.Values, options, cal_key: int,
             g.add(arc_length_factor([Xk(int(k)) for k in keep], float(length - cut), noise))
             joints.append(JointUse(cp, a, b, float(length)))
         if joints:
-            notes.append(f"joints (bends as joints, pipe length {pipe_len:g} m) at chainage (m): "
+            notes.append(f"joints ({source} as joints, pipe length {pipe_len:g} m) at chainage (m): "
                          + ", ".join(f"{u.checkpoint.first.s_m:.2f}->{u.checkpoint.second.s_m:.2f}"
                                      f" ({u.checkpoint.n_sections}x)" for u in joints))
         else:
-            notes.append(f"joints: none usable ({len(detection.bends)} bend(s) detected)")
+            notes.append(f"joints: none usable ({len(detection.bends)} bend(s) detected, {source} tried)")
     elif o.joints and detection is not None:
         notes.append("joints: pipe_section_m not given in run.yaml, none used")
     cps_used = []

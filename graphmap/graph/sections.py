@@ -25,7 +25,9 @@ Method
 5. Joints (``joint_checkpoints``): with a known pipe length ``L`` (run.yaml
    ``pipe_section_m``), consecutive bends whose chainages differ by a whole number of
    lengths (within ``joint_tolerance`` x L) are joints ``n x L`` apart along the pipe:
-   a chainage checkpoint independent of the odometer and the GNSS ends.
+   a chainage checkpoint independent of the odometer and the GNSS ends. Where the
+   wheels jolt at the joints (``graphmap.shocks``), the shocks give the joints on
+   straight runs too (``shock_checkpoints``).
 """
 
 from __future__ import annotations
@@ -34,6 +36,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from graphmap.shocks import Shock
 
 DEG = math.pi / 180.0
 
@@ -80,10 +84,11 @@ class Bend:
 
 @dataclass(frozen=True)
 class JointCheckpoint:
-    """Two bends taken as joints ``n_sections`` pipe lengths apart."""
+    """Two bends, or two shocks (``graphmap.shocks``), taken as joints ``n_sections``
+    pipe lengths apart."""
 
-    first: Bend
-    second: Bend
+    first: Bend | Shock
+    second: Bend | Shock
     n_sections: int
     length_m: float  # n_sections x pipe length: the true arc between them
     estimated_length_m: float  # their chainage difference in the estimate
@@ -199,4 +204,27 @@ def joint_checkpoints(bends: tuple[Bend, ...], pipe_section_m: float | None,
         n = int(round(ds / L))
         if n >= 1 and abs(ds - n * L) <= st.joint_tolerance * L:
             out.append(JointCheckpoint(b0, b1, n, n * L, ds))
+    return tuple(out)
+
+
+def shock_checkpoints(shocks: tuple[Shock, ...], pipe_section_m: float | None,
+                      settings: SectionSettings | None = None) -> tuple[JointCheckpoint, ...]:
+    """Joints from shocks placed on a track (``graphmap.shocks.at_chainage``): each
+    shock with the nearest later one a whole number of pipe lengths away (within
+    ``joint_tolerance`` x L). Each wheel set jolts at every joint, so the front set's
+    shocks pair with each other and the rear set's with each other (the wheelbase is
+    not a pipe length); a missed shock leaves a checkpoint over two lengths."""
+    st = settings or SectionSettings()
+    if not pipe_section_m or len(shocks) < 2:
+        return ()
+    L = float(pipe_section_m)
+    ordered = sorted(shocks, key=lambda sh: sh.s_m)
+    out = []
+    for i, a in enumerate(ordered):
+        for b in ordered[i + 1:]:
+            ds = b.s_m - a.s_m
+            n = int(round(ds / L))
+            if n >= 1 and abs(ds - n * L) <= st.joint_tolerance * L:
+                out.append(JointCheckpoint(a, b, n, n * L, ds))
+                break
     return tuple(out)

@@ -49,6 +49,19 @@ class SimGnss:
 
 
 @dataclass(frozen=True)
+class SimJointShocks:
+    """A jolt as each wheel set crosses a joint socket: one sine period of vertical
+    acceleration (body z) of ``peak`` over ``duration`` (no net velocity change; the
+    probe rises and falls by peak T^2 / 2 pi, 0.3 mm at 5 m/s^2 and 20 ms, left out of
+    the truth), when the wheel set at ``wheel_offsets_m`` (chainage ahead of the IMU)
+    reaches a joint."""
+
+    peak_m_per_s2: float
+    duration_s: float
+    wheel_offsets_m: tuple[float, ...]
+
+
+@dataclass(frozen=True)
 class SimConfig:
     name: str
     site_lat_deg: float
@@ -80,6 +93,7 @@ class SimConfig:
     declare_stationary: bool
     control_points_every_m: float | None = None  # surveyed points along the pipe (gnss.csv rows with t)
     pipe_section_m: float | None = None  # length of the straight pipes, written to run.yaml when known
+    joint_shocks: SimJointShocks | None = None  # jolts in the accelerometer at the joints (every pipe_section_m)
 
     def with_length_scaled(self, factor: float) -> "SimConfig":
         """The same pipe with every piece's length multiplied (e.g. a 1 km version)."""
@@ -200,8 +214,17 @@ def _parse(root: Section) -> SimConfig:
     declare = root.take("declare_stationary", True, kind=bool)
     control_every = root.number("control_points_every_m", None, positive=True)
     section_m = root.number("pipe_section_m", None, positive=True)
+    shocks = None
+    js = root.section("joint_shocks", required=False)
+    if js is not None:
+        if section_m is None:
+            raise root.error("joint_shocks", "need pipe_section_m (the joints are that far apart)")
+        shocks = SimJointShocks(js.number("peak_m_per_s2", positive=True), js.number("duration_s", 0.02, positive=True),
+                                tuple(float(x) for x in js.vector("wheel_offsets_m", 2, [0.5, -0.5])))
+        js.finish()
     root.finish()
 
     return SimConfig(name, lat, lon, h, heading, pitch, tuple(pieces), still_start, still_end, speed,
                      imu_rate, odo_rate, osc_a, osc_hz, jerks, jerk_v, jerk_w, roll0, roll_drift, roll_wobble,
-                     return_pass, imu, odometer, gnss, crs, marker_spacing, truth_spacing, declare, control_every, section_m)
+                     return_pass, imu, odometer, gnss, crs, marker_spacing, truth_spacing, declare, control_every, section_m,
+                     shocks)

@@ -44,10 +44,12 @@ def simulate(cfg: SimConfig, seed: int = 0, ideal: bool = False) -> SimResult:
     mount_heading = 0.0 if ideal else rng.normal(0.0, od.mount_heading_sigma_rad)
     common = _Common(cfg, frame, imu_errors, draw, k_cal, k_true, mount_pitch, mount_heading, ideal)
 
-    forward, t_end = _pass(common, pipe, 0.0, od.slips_s if not ideal else (), f"{cfg.name}-a-to-b", rng)
+    joints_m = _joint_chainages(cfg, pipe.length_m)
+    forward, t_end = _pass(common, pipe, 0.0, od.slips_s if not ideal else (), f"{cfg.name}-a-to-b", rng, joints_m)
     backward = None
     if cfg.return_pass:
-        backward, _ = _pass(common, pipe.reversed(), t_end, (), f"{cfg.name}-b-to-a", rng)
+        backward, _ = _pass(common, pipe.reversed(), t_end, (), f"{cfg.name}-b-to-a", rng,
+                            pipe.length_m - joints_m[::-1])
     return SimResult(forward, backward)
 
 
@@ -68,8 +70,28 @@ def _ideal_imu(m: SimImuErrors) -> SimImuErrors:
     return SimImuErrors(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, m.bias_correlation_time_s, 0.0, 0.0, 0.0)
 
 
+def _joint_chainages(cfg: SimConfig, length_m: float) -> np.ndarray:
+    """Chainages from A of the joints between the pipe sections (the ends excluded)."""
+    if cfg.joint_shocks is None or not cfg.pipe_section_m:
+        return np.zeros(0)
+    L = cfg.pipe_section_m
+    return np.arange(L, length_m - 0.5 * L, L)
+
+
+def _add_joint_shocks(f_b: np.ndarray, t_s: np.ndarray, motion: Motion, joints_m: np.ndarray, shocks) -> np.ndarray:
+    """f_b with a one-period sine jolt in body z as each wheel set reaches each joint."""
+    f = f_b.copy()
+    T = shocks.duration_s
+    for d in shocks.wheel_offsets_m:
+        for t0 in motion.times_at_chainage(joints_m - d):
+            m = (t_s >= t0) & (t_s < t0 + T)
+            f[m, 2] += shocks.peak_m_per_s2 * np.sin(2 * np.pi * (t_s[m] - t0) / T)
+    return f
+
+
 def _pass(c: _Common, pipe: PipeGeometry, t0_s: float, slips_s, name: str,
-          rng: np.random.Generator) -> tuple[Run, float]:
+          rng: np.random.Generator, joints_m: np.ndarray | None = None) -> tuple[Run, float]:
+    """One pass; ``joints_m``: chainages of the joints along this pass (joint shocks)."""
     cfg = c.cfg
     duration = pipe.length_m / cfg.pull_speed_m_per_s
     n_jerks = int(round(cfg.jerks_per_minute * duration / 60.0))
@@ -92,6 +114,8 @@ def _pass(c: _Common, pipe: PipeGeometry, t0_s: float, slips_s, name: str,
     t_imu_local = np.arange(n_imu) / cfg.imu_rate_hz
     states = true_states(pipe, motion, t_imu_local, c.mount_pitch_rad, c.mount_heading_rad)
     omega_b, f_b = exact_imu(states, c.frame)
+    if joints_m is not None and len(joints_m) and cfg.joint_shocks is not None:
+        f_b = _add_joint_shocks(f_b, t_imu_local, motion, joints_m, cfg.joint_shocks)
     if not c.ideal:
         omega_b, f_b = corrupt_imu(omega_b, f_b, cfg.imu_rate_hz, c.imu_errors, c.draw, rng)
     t_imu = t0_s + t_imu_local

@@ -166,3 +166,22 @@ def test_polyline_subset_keeps_bends_and_drops_straights():
         u = (b - a) / np.linalg.norm(b - a)
         mid = p[keep[i] + 1:keep[i + 1]] - a
         assert np.all(np.linalg.norm(mid - np.outer(mid @ u, u), axis=1) <= 1e-3 + 1e-12)
+
+
+def test_joints_from_shocks_on_a_straight_duct():
+    """configs/straight_joints.yaml: no bends, so the joints come from the wheel sets'
+    jolts: each set's shocks at the nine joints pair up 6 m apart (16 checkpoints), and
+    the checkpoints' chainages on the estimate are 6 m apart to the joint tolerance."""
+    from graphmap.sim import load_sim_config, simulate
+
+    cfg = load_sim_config(Path(__file__).resolve().parents[2] / "configs" / "straight_joints.yaml")
+    run = simulate(cfg, seed=1).forward
+    b = graph.make_builder(run, GraphOptions())
+    _, sol, notes, pf = graph.solve_pass(b, GraphOptions())
+    assert any("shocks as joints" in n for n in notes)
+    assert len(pf.joints) == 16
+    for use in pf.joints:
+        assert use.checkpoint.n_sections == 1
+        assert abs(use.checkpoint.estimated_length_m - 6.0) < 0.03 * 6.0
+    _, _, notes_b, pf_b = graph.solve_pass(b, GraphOptions(joint_events="bends"))
+    assert len(pf_b.joints) == 0 and any("none usable" in n for n in notes_b)

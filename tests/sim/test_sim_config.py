@@ -1,9 +1,12 @@
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from graphmap.alignment import run_frame
 from graphmap.errors import InputError
+from graphmap.evaluate import arc_length, truth_trajectory_enu
 from graphmap.sim import load_sim_config, parse_sim_config, simulate
 
 CONFIG = Path(__file__).resolve().parents[2] / "configs" / "thesis_w_pipe.yaml"
@@ -53,6 +56,10 @@ def test_seed_changes_errors_not_geometry():
     ("  slips_s: [[96, 102]]", "  slips_s: [[102, 96]]", "slips_s", "t_end > t_start"),
     ("  crs: EPSG:32651", "  crs: EPSG:4326", "crs: EPSG:4326", "not a projected CRS"),
     ("format: graphmap-sim/1", "format: graphmap-sim/9", "format:", "expected 'graphmap-sim/1'"),
+    ("pipe_section_m: 6.0 ", "pipe_section_m: null\njoint_shocks:\n  peak_m_per_s2: 3.0\n#", "joint_shocks:",
+     "need pipe_section_m"),
+    ("pipe_section_m: 6.0 ", "pipe_section_m: 6.0\njoint_shocks:\n  peak_m_per_s2: -3.0\n#", "peak_m_per_s2: -3",
+     "must be positive"),
 ])
 def test_bad_config_names_file_and_line(old, new, needle, message):
     text = _text_with(old, new)
@@ -60,3 +67,29 @@ def test_bad_config_names_file_and_line(old, new, needle, message):
         parse_sim_config(text, "sim.yaml")
     assert f"sim.yaml:{_line_of(text, needle)}:" in str(err.value)
     assert message in str(err.value)
+
+
+def test_joint_shocks_jolt_each_wheel_set_at_each_joint():
+    """configs/straight_joints.yaml: a one-period sine in body z when each wheel set
+    reaches each joint (every 6 m; the times from the truth trajectory's own chainage),
+    nothing else; no net velocity change."""
+    cfg = load_sim_config(CONFIG.with_name("straight_joints.yaml"))
+    run = simulate(cfg, seed=3, ideal=True).forward
+    plain = simulate(dataclasses.replace(cfg, joint_shocks=None), seed=3, ideal=True).forward
+    df = run.imu.f_b_m_per_s2 - plain.imu.f_b_m_per_s2
+    np.testing.assert_array_equal(df[:, :2], 0.0)
+    np.testing.assert_array_equal(run.imu.omega_b_rad_per_s, plain.imu.omega_b_rad_per_s)
+    t = run.imu.t_s
+    hit = np.abs(df[:, 2]) > 0
+    starts = t[hit][np.concatenate([[True], np.diff(t[hit]) > 0.1])]
+    _, p_n = truth_trajectory_enu(run, run_frame(run))
+    s = arc_length(p_n)
+    expected = sorted(float(np.interp(j - d, s, run.truth_trajectory.t_s))
+                      for j in np.arange(6.0, 57.0, 6.0) for d in cfg.joint_shocks.wheel_offsets_m)
+    assert len(starts) == len(expected) == 18
+    np.testing.assert_allclose(starts, expected, atol=0.02)
+    dt = float(np.median(np.diff(t)))
+    for a in starts:  # each jolt integrates to no velocity change
+        m = (t >= a - 1e-9) & (t < a + cfg.joint_shocks.duration_s)
+        assert abs(np.sum(df[m, 2]) * dt) < 1e-9
+    assert np.max(np.abs(df[:, 2])) == pytest.approx(cfg.joint_shocks.peak_m_per_s2, rel=0.05)

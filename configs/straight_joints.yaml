@@ -1,0 +1,77 @@
+# A straight 60 m duct of ten 6 m pipes, gently sloping, with no bends: joints can only
+# be told from the jolts the wheel sets make crossing the sockets (joint_shocks), not
+# from the track's shape. Otherwise the thesis experiment (IMU, odometer, GNSS, hand
+# pull, the 6 s slip). `graphmap simulate configs/straight_joints.yaml --out RUN --seed 1`.
+format: graphmap-sim/1          # simulator config version (required)
+name: straight-joints           # run names become <name>-a-to-b and <name>-b-to-a
+
+site:                           # the pipe's entry A = origin of the local ENU frame
+  lat_deg: 29.8030475           # WGS84 latitude
+  lon_deg: 121.5567167          # WGS84 longitude
+  h_m: 35.05                    # ellipsoidal height
+
+pipe:
+  initial_heading_deg: 60       # heading of the first pipe, clockwise from north
+  initial_pitch_deg: -1         # its slope, positive up
+  pieces:                       # one straight length; the joints are every pipe_section_m
+    - {length_m: 60.0}
+
+timeline:
+  still_start_s: 30             # still at the entry before the pull
+  still_end_s: 30               # still at the exit after it
+  pull_speed_m_per_s: 0.3       # mean speed of the pull
+  imu_rate_hz: 100
+  odometer_rate_hz: 100
+
+hand_pull:                      # how a person pulls the rope
+  oscillation_amplitude: 0.3    # hand-over-hand speed oscillation, fraction of the mean speed (< 0.8)
+  oscillation_hz: 0.5           # its frequency
+  jerks_per_minute: 4           # short speed surges (tugs), at random times
+  jerk_speed_m_per_s: 0.15      # peak extra speed of a tug
+  jerk_width_s: 0.15            # its duration (Gaussian sigma)
+  roll_start_sigma_deg: 10      # initial roll of the probe in the pipe, random with this sigma
+  roll_drift_deg: 30            # the probe turns about its axis by this much over the pull (sign random)
+  roll_wobble_deg: 3            # plus a slow roll wobble of this amplitude (0.05 Hz)
+
+return_pass: true               # also simulate the pull back B -> A (probe turned round at B)
+
+imu:                            # the true sensor errors: Microstrain 3DM-GX3-45 class
+  gyro_noise_deg_per_s_rthz: 0.03
+  gyro_bias_instability_deg_per_h: 18       # sigma of the Gauss-Markov in-run bias
+  gyro_turn_on_bias_deg_per_h: 200          # sigma of the constant bias drawn per run
+  accel_noise_m_per_s2_rthz: 0.0008
+  accel_bias_instability_m_per_s2: 0.0004
+  accel_turn_on_bias_m_per_s2: 0.002
+  bias_correlation_time_s: 100
+  gyro_scale_factor_ppm: 500                # sigma per axis
+  accel_scale_factor_ppm: 500
+  misalignment_deg: 0.05                    # sigma of each non-orthogonality angle
+
+odometer:
+  metres_per_pulse: 0.04313                 # from the manual
+  calibrated_scale_error: 0.013             # k in measured = (1 + k) true, from the baseline calibration (Table 6.1); written to run.yaml
+  scale_error_residual_sigma: 0.002         # the true k differs from the calibration by N(0, sigma)
+  velocity_noise_m_per_s: 0.021             # wheel jitter while moving (Section 6.2.4)
+  mount_pitch_sigma_deg: 0.5                # true mount misalignment of the odometer, drawn per run
+  mount_heading_sigma_deg: 0.5
+  lever_arm_b_m: [0.25, 0.05, 0.03]         # IMU -> wheel contact, body FRD
+  slips_s: [[96, 102]]                      # the wheel slipped (count froze while moving), A -> B pass
+
+gnss:                           # RTK static occupations of the pipe ends
+  lever_arm_b_m: [-0.272, 0.014, 0.043]     # IMU -> surveyed pipe-end point, body FRD
+  sigma_enu_m: [0.01, 0.01, 0.02]           # 1-sigma of the fixes (also written to gnss.csv)
+
+output:
+  crs: EPSG:32651               # projected CRS for easting/northing outputs (UTM 51N)
+
+marker_spacing_m: 2.0           # rope marks: markers.csv gets the time each mark passed
+truth_spacing_m: 0.1            # spacing of truth.csv (the surveyed centreline)
+declare_stationary: true        # write the still windows into run.yaml (else estimators detect them)
+control_points_every_m: null    # surveyed control points along the pipe every this many metres of chainage
+                                # (ends excluded): gnss.csv rows cp1, cp2, ... with the time t the IMU passed
+                                # them and the gnss sigma_enu_m; null: entry and exit only
+pipe_section_m: 6.0             # the pipes are 6 m lengths: written to run.yaml (joint checkpoints); null if unknown
+joint_shocks:                   # a jolt in the accelerometer as each wheel set crosses a joint socket
+  peak_m_per_s2: 3.0            # peak vertical (body z) acceleration of the jolt: one sine period
+  duration_s: 0.03              # its length (no net velocity change; the 0.3 mm rise is left out of the truth)
+  wheel_offsets_m: [0.5, -0.5]  # chainage of the two wheel sets ahead of the IMU (front, rear)
