@@ -5,6 +5,7 @@ passes, control points. Results go to sample_runs/benchmarks/pipe_*.md.
     python scripts/benchmark_pipe.py --curved --seeds 20     # curved bore: sections must add no error
     python scripts/benchmark_pipe.py --km --seeds 5          # 1 km with control points every 200 m
     python scripts/benchmark_pipe.py --gnss-floor --seeds 20 # sections alone vs the end fixes' sigma
+    python scripts/benchmark_pipe.py --straight --seeds 20   # straight duct: joints from the shocks
 
 Errors are of the estimated IMU track against the simulator's truth trajectory at the
 output epochs (pass A, A -> B). The W pipe's run.yaml gets ``pipe_section_m: 6.0``
@@ -230,6 +231,31 @@ def gnss_floor(seeds):
     return "\n".join(lines) + "\n"
 
 
+def straight(seeds):
+    """configs/straight_joints.yaml: joints only from the wheel sets' shocks."""
+    cases = (("no pipe factors", PLAIN),
+             ("+ straight sections", dict(joints=False)),
+             ("+ sections + joints from shocks (default)", {}),
+             ("+ joints from shocks alone", dict(straight_sections=False)))
+    lines = ["# Straight duct: joints from the accelerometer's shocks", "",
+             f"{len(seeds)} seeds, configs/straight_joints.yaml (60 m straight, ten 6 m pipes, a 3 m/s^2 / 30 ms "
+             "jolt as each wheel set crosses a joint, the 6 s slip), pass A. No bends: the joints can only come from "
+             "the shocks (graphmap.shocks). `python scripts/benchmark_pipe.py --straight --seeds 20`.", "",
+             "| configuration | max horizontal: median [m] | p90 | max vertical: median [m] | p90 | "
+             "abs k error median [%] | p90 | RMS(err/sigma) e / n / u | joint checkpoints per seed (median) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name, opts in cases:
+        r = run_jobs([("straight_joints", s_, False, opts, {}, 6.0) for s_ in seeds])
+        h, v = [x["max_h"] for x in r], [x["max_v"] for x in r]
+        k = [abs(100 * x["k_err"]) for x in r]
+        z = consistency(r)
+        lines.append(f"| {name} | {statistics.median(h):.4f} | {q(h, 90):.4f} | {statistics.median(v):.4f} | "
+                     f"{q(v, 90):.4f} | {statistics.median(k):.3f} | {q(k, 90):.3f} | "
+                     f"{z[0]:.2f} / {z[1]:.2f} / {z[2]:.2f} | {statistics.median([x['n_joints'] for x in r]):.0f} |")
+        print(lines[-1], flush=True)
+    return "\n".join(lines) + "\n"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, default=20)
@@ -237,6 +263,7 @@ def main() -> None:
     ap.add_argument("--curved", action="store_true")
     ap.add_argument("--km", action="store_true")
     ap.add_argument("--gnss-floor", action="store_true", help="sections alone against the end fixes' sigma")
+    ap.add_argument("--straight", action="store_true", help="straight duct, joints from shocks")
     a = ap.parse_args()
     seeds = list(range(1, a.seeds + 1))
     OUT.mkdir(parents=True, exist_ok=True)
@@ -248,6 +275,8 @@ def main() -> None:
         (OUT / "pipe_1km.md").write_text(km(seeds))
     if a.gnss_floor:
         (OUT / "pipe_gnss_floor.md").write_text(gnss_floor(seeds))
+    if a.straight:
+        (OUT / "pipe_straight_joints.md").write_text(straight(seeds))
 
 
 if __name__ == "__main__":
