@@ -68,6 +68,14 @@ gnss:
   # Lever arm IMU -> the point whose position gnss.csv gives (antenna or pipe end),
   # body frame FRD [m], three numbers. Default [0, 0, 0].
   lever_arm_b_m: [0.0, 0.0, 0.0]
+  # Optional: fixes from RTKLIB .pos solutions of the still occupations instead of rows
+  # of gnss.csv, by fix name (entry, exit, control points); paths relative to the run
+  # directory. Each is averaged on load as `graphmap import rtklib-pos` does (fixed
+  # epochs, outliers rejected, sigma from scatter and reported sd). With entry and exit
+  # given here, gnss.csv may be left out. Default: none.
+  # pos_files:
+  #   entry: entry.pos
+  #   exit: exit.pos
 
 # Optional block. Output options.
 output:

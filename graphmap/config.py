@@ -38,8 +38,19 @@ class OdometerModel:
 
 
 @dataclass(frozen=True)
+class PosFile:
+    """A still GNSS occupation given as an RTKLIB .pos file instead of a gnss.csv row
+    (run.yaml ``gnss.pos_files``); averaged on load (``graphmap.importers.occupation``)."""
+
+    name: str  # the fix's name: entry, exit or a control point
+    path: str  # as written in run.yaml: relative to the run directory, or absolute
+    line: int | None = None  # its line in run.yaml (for error messages)
+
+
+@dataclass(frozen=True)
 class GnssConfig:
     lever_arm_b_m: np.ndarray  # (3,) IMU -> the point whose position gnss.csv gives
+    pos_files: tuple[PosFile, ...] = ()  # fixes averaged from RTKLIB .pos files on load
 
 
 @dataclass(frozen=True)

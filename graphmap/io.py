@@ -13,7 +13,7 @@ file                        required columns / contents
 ``odometer.csv``            yes      ``ODOMETER_COLUMNS``: t [s], count
                                      (cumulative pulses, integer); optional
                                      ``count2`` (a second wheel)
-``gnss.csv``                yes      ``GNSS_COLUMNS``: name, lat lon [deg],
+``gnss.csv``                yes (*)  ``GNSS_COLUMNS``: name, lat lon [deg],
                                      h [m, ellipsoidal], sigma_e sigma_n
                                      sigma_u [m]; optional columns ``t`` [s]
                                      and ``chainage`` [m] (cells may be empty)
@@ -25,6 +25,12 @@ file                        required columns / contents
                                      [deg] (radians in memory)
 ``sim_truth.yaml``          no       simulator truth (``SIM_TRUTH_KEYS``)
 =========================== ======== ==========================================
+
+(*) Fixes may instead come from RTKLIB ``.pos`` files of the still occupations,
+named in run.yaml ``gnss.pos_files: {entry: entry.pos, exit: exit.pos}`` (paths
+relative to the run directory); they are averaged on load as ``graphmap import
+rtklib-pos`` does, and gnss.csv then holds only the other fixes, or is absent.
+``write_run`` writes every fix into gnss.csv (and no ``pos_files``).
 
 Loading (``load_run``) rotates the IMU vectors into the FRD body frame with
 ``R_body_from_sensor``. Every problem is a ``graphmap.errors.InputError``
@@ -78,6 +84,7 @@ from graphmap.config import (
     ImuModel,
     OdometerModel,
     OutputConfig,
+    PosFile,
     RunConfig,
     SiteConfig,
 )
@@ -148,7 +155,7 @@ IMU_KEYS = ("axes", "gyro_noise_deg_per_s_rthz", "gyro_bias_instability_deg_per_
             "accel_noise_m_per_s2_rthz", "accel_bias_instability_m_per_s2", "bias_correlation_time_s")
 ODOMETER_KEYS = ("metres_per_pulse", "velocity_noise_m_per_s", "scale_error", "lever_arm_b_m")
 ODOMETER_REQUIRED_KEYS = ("metres_per_pulse",)
-GNSS_KEYS = ("lever_arm_b_m",)
+GNSS_KEYS = ("lever_arm_b_m", "pos_files")
 OUTPUT_KEYS = ("crs",)
 SITE_KEYS = ("origin_lat_deg", "origin_lon_deg", "origin_h_m")
 
@@ -293,10 +300,13 @@ def parse_run_config(text: str, path: str | Path = RUN_YAML) -> RunConfig:
     odometer = _parse_odometer(y, top["odometer"][1], top["odometer"][0])
 
     gnss_lever = np.array(DEFAULT_GNSS_LEVER_ARM_B_M, float)
+    pos_files: tuple[PosFile, ...] = ()
     if "gnss" in top and not y.is_null(top["gnss"][1]):
         g = y.mapping(top["gnss"][1], "gnss", GNSS_KEYS, owner=top["gnss"][0])
         if "lever_arm_b_m" in g:
             gnss_lever = y.vector3(g["lever_arm_b_m"][1], "gnss.lever_arm_b_m")
+        if "pos_files" in g and not y.is_null(g["pos_files"][1]):
+            pos_files = _parse_pos_files(y, g["pos_files"], path)
 
     crs = DEFAULT_OUTPUT_CRS
     if "output" in top and not y.is_null(top["output"][1]):
@@ -332,7 +342,7 @@ def parse_run_config(text: str, path: str | Path = RUN_YAML) -> RunConfig:
         pipe_section = y.number(top["pipe_section_m"][1], "pipe_section_m", positive=True)
 
     return RunConfig(format=fmt, name=name, imu=imu, odometer=odometer,
-                     gnss=GnssConfig(lever_arm_b_m=gnss_lever), output=OutputConfig(crs=crs),
+                     gnss=GnssConfig(lever_arm_b_m=gnss_lever, pos_files=pos_files), output=OutputConfig(crs=crs),
                      site=site, stationary_s=stationary, pipe_section_m=pipe_section)
 
 
@@ -394,6 +404,28 @@ def _parse_odometer(y: _Yaml, node: yaml.Node, owner: yaml.Node) -> OdometerMode
         scale_error=float(k),
         lever_arm_b_m=lever,
     )
+
+
+def _parse_pos_files(y: _Yaml, item: tuple[yaml.Node, yaml.Node], path) -> tuple[PosFile, ...]:
+    """run.yaml gnss.pos_files: {fix name: path of an RTKLIB .pos file} (relative to the
+    run directory; the file must exist)."""
+    key_node, node = item
+    if not isinstance(node, yaml.MappingNode):
+        raise y.error(key_node, "gnss.pos_files must map fix names (entry, exit, ...) to .pos file paths")
+    out = []
+    seen = set()
+    for k, v in node.value:
+        name = y.string(k, "gnss.pos_files key")
+        if name in seen:
+            raise y.error(k, f"gnss.pos_files: duplicate fix {name!r}")
+        seen.add(name)
+        rel = y.string(v, f"gnss.pos_files.{name}")
+        target = Path(rel) if Path(rel).is_absolute() else Path(path).parent / rel
+        if not target.is_file():
+            raise y.error(v, f"gnss.pos_files.{name}: {target} "
+                             f"{'does not exist' if not target.exists() else 'is not a regular file'}")
+        out.append(PosFile(name, rel, _line(k)))
+    return tuple(out)
 
 
 def load_run_config(path: str | Path) -> RunConfig:
@@ -666,8 +698,9 @@ def read_odometer(path: str | Path) -> OdometerData:
     return OdometerData(t_s=c["t"], count=count, count2=count2)
 
 
-def read_gnss(path: str | Path) -> tuple[GnssFix, ...]:
-    """gnss.csv -> fixes, in file order. Names must be unique and include entry and exit."""
+def read_gnss(path: str | Path, require_ends: bool = True) -> tuple[GnssFix, ...]:
+    """gnss.csv -> fixes, in file order. Names must be unique and (``require_ends``)
+    include entry and exit."""
     path = Path(path)
     if not path.is_file():
         raise InputError(path, None, "file is missing" if not path.exists() else "not a regular file")
@@ -719,11 +752,38 @@ def read_gnss(path: str | Path) -> tuple[GnssFix, ...]:
         chainage = num("chainage", optional=True) if "chainage" in cell else None
         fixes.append(GnssFix(name=name, lat_deg=lat, lon_deg=lon, h_m=h, sigma_enu_m=np.array(sig),
                              t_s=t, chainage_m=chainage))
-    for required in GNSS_REQUIRED_NAMES:
+    for required in GNSS_REQUIRED_NAMES if require_ends else ():
         if required not in first_line:
             raise InputError(path, None, f"needs a row named {required!r} "
                                          f"(required: {', '.join(GNSS_REQUIRED_NAMES)})")
     return tuple(fixes)
+
+
+def _gnss_fixes(d: Path, config: RunConfig) -> tuple[GnssFix, ...]:
+    """gnss.csv's fixes and those averaged from run.yaml's gnss.pos_files (then gnss.csv
+    may be absent); every name once, entry and exit among them."""
+    pos = config.gnss.pos_files
+    csv_path = d / GNSS_CSV
+    fixes = read_gnss(csv_path, require_ends=not pos) if (csv_path.exists() or not pos) else ()
+    if not pos:
+        return fixes
+    # the .pos reader and the occupation averaging live with the importers (which also
+    # write run directories); imported here, when a run.yaml asks for them
+    from graphmap.importers.occupation import average_occupation
+    from graphmap.importers.rtklib import read_pos
+
+    names = {f.name for f in fixes}
+    for pf in pos:
+        if pf.name in names:
+            raise InputError(d / RUN_YAML, pf.line, f"gnss.pos_files: fix {pf.name!r} is also a row of {GNSS_CSV}")
+        target = Path(pf.path) if Path(pf.path).is_absolute() else d / pf.path
+        fixes = fixes + (average_occupation(read_pos(target), pf.name, target).fix,)
+    have = {f.name for f in fixes}
+    for required in GNSS_REQUIRED_NAMES:
+        if required not in have:
+            raise InputError(d / RUN_YAML, None, f"no {required!r} fix: neither a row of {GNSS_CSV} nor in "
+                                                 "gnss.pos_files")
+    return fixes
 
 
 def read_markers(path: str | Path) -> Markers:
@@ -763,7 +823,7 @@ def load_run(directory: str | Path) -> Run:
     config = load_run_config(d / RUN_YAML)
     imu = read_imu(d / IMU_CSV, config.imu.R_body_from_sensor)
     odometer = read_odometer(d / ODOMETER_CSV)
-    gnss = read_gnss(d / GNSS_CSV)
+    gnss = _gnss_fixes(d, config)
     markers = read_markers(d / MARKERS_CSV) if (d / MARKERS_CSV).exists() else None
     truth = read_truth(d / TRUTH_CSV) if (d / TRUTH_CSV).exists() else None
     traj = (read_truth_trajectory(d / TRUTH_TRAJECTORY_CSV)

@@ -790,3 +790,64 @@ def test_atomic_write_text(tmp_path, monkeypatch):
     monkeypatch.undo()
     assert p.read_text() == "{\"a\": 1}\n"
     assert sorted(x.name for x in p.parent.iterdir()) == ["metrics.json"]
+
+
+# --- fixes from RTKLIB .pos files named in run.yaml --------------------------------------
+def _pos_fixtures():
+    """tests/importers/import_gnss_fixtures.py (the .pos texts the importer tests use)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "import_gnss_fixtures", Path(__file__).parent / "importers" / "import_gnss_fixtures.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _with_pos_files(run_dir: Path, mapping: str) -> Path:
+    """run.yaml with gnss.pos_files (YAML flow mapping text) added under gnss:."""
+    p = run_dir / "run.yaml"
+    text = p.read_text()
+    assert "\ngnss:\n" in text
+    p.write_text(text.replace("\ngnss:\n", f"\ngnss:\n  pos_files: {mapping}\n", 1))
+    return p
+
+
+def _drop_gnss_rows(run_dir: Path, names) -> None:
+    p = run_dir / "gnss.csv"
+    lines = p.read_text().splitlines()
+    p.write_text("\n".join([lines[0]] + [ln for ln in lines[1:] if ln.split(",")[0] not in names]) + "\n")
+
+
+def test_fixes_from_pos_files_equal_the_importers_average(run_dir):
+    from graphmap.importers import import_rtklib_pos
+
+    fx = _pos_fixtures()
+    (run_dir / "entry.pos").write_text(fx.ENTRY_POS)
+    (run_dir / "exit.pos").write_text(fx.EXIT_POS_FLOAT)
+    before = io.load_run(run_dir).gnss
+    _drop_gnss_rows(run_dir, ("entry", "exit"))
+    _with_pos_files(run_dir, "{entry: entry.pos, exit: exit.pos}")
+    run = io.load_run(run_dir)
+    assert [f.name for f in run.gnss] == [f.name for f in before if f.name not in ("entry", "exit")] + ["entry", "exit"]
+    assert [p.name for p in run.config.gnss.pos_files] == ["entry", "exit"]
+    for name, pos in (("entry", "entry.pos"), ("exit", "exit.pos")):
+        ref = import_rtklib_pos(run_dir / pos, name, run_dir.parent / f"imported-{name}").fix
+        got = next(f for f in run.gnss if f.name == name)
+        assert (got.lat_deg, got.lon_deg, got.h_m) == (ref.lat_deg, ref.lon_deg, ref.h_m)
+        np.testing.assert_array_equal(got.sigma_enu_m, ref.sigma_enu_m)
+    (run_dir / "gnss.csv").unlink()  # with both ends from .pos files gnss.csv may be absent
+    assert [f.name for f in io.load_run(run_dir).gnss] == ["entry", "exit"]
+    out = io.write_run(run, run_dir.parent / "written")  # written out: every fix in gnss.csv
+    again = io.load_run(out)
+    assert again.config.gnss.pos_files == () and [f.name for f in again.gnss] == [f.name for f in run.gnss]
+
+
+def test_pos_files_errors_name_run_yaml_and_the_line(run_dir):
+    p = _with_pos_files(run_dir, "{exit: missing.pos}")
+    line = next(i for i, ln in enumerate(p.read_text().splitlines(), 1) if "pos_files" in ln)
+    expect_error(run_dir, f"run.yaml:{line}: ", "gnss.pos_files.exit", "does not exist")
+    (run_dir / "missing.pos").write_text(_pos_fixtures().ENTRY_POS)
+    expect_error(run_dir, f"run.yaml:{line}: ", "fix 'exit' is also a row of gnss.csv")
+    _drop_gnss_rows(run_dir, ("entry", "exit"))  # exit from its .pos file; entry from nowhere
+    expect_error(run_dir, "run.yaml", "no 'entry' fix")
