@@ -645,3 +645,47 @@ def comparison_table(rows: list[tuple[str, Metrics]],
     if ref_es is None:
         lines.append(f"No improvement column: reference method {reference!r} has no errors in this comparison.")
     return "\n".join(lines) + "\n", buf.getvalue()
+
+
+# --- GNSS fixes against the estimate (no truth needed) ---------------------------------------
+@dataclass(frozen=True)
+class GnssResidual:
+    """A GNSS fix against the estimate at the GNSS point (IMU position + R_nb lever arm)
+    at the fix's time: a fix far outside its sigma (a wrong antenna height, a fix of the
+    wrong point) shows here."""
+
+    name: str
+    t_s: float  # the fix's time, or the middle of its still period (entry, exit)
+    residual_enu_m: np.ndarray  # (3,) estimate - fix
+    sigma_enu_m: np.ndarray  # (3,) the fix's own sigma
+
+    @property
+    def normalised(self) -> float:
+        """Largest |residual / sigma| over e, n, u."""
+        return float(np.max(np.abs(self.residual_enu_m) / self.sigma_enu_m))
+
+
+def gnss_residuals(est: TrajectoryEstimate, run: Run) -> tuple[GnssResidual, ...]:
+    """Every fix of the run with a time (entry/exit: the middle of the first/last still
+    period; fixes by chainage only are left out) against the estimate there."""
+    out = []
+    lever = np.asarray(run.config.gnss.lever_arm_b_m, float)
+    still = est.stationary_s
+    for fix in run.gnss:
+        if fix.t_s is not None:
+            t = float(fix.t_s)
+        elif fix.name in ("entry", "exit") and still:
+            t = 0.5 * sum(still[0] if fix.name == "entry" else still[-1])
+        elif fix.name in ("entry", "exit"):
+            t = float(est.t_s[0] if fix.name == "entry" else est.t_s[-1])
+        else:
+            continue
+        if not est.t_s[0] - 1e-9 <= t <= est.t_s[-1] + 1e-9:
+            continue
+        i = int(np.clip(np.searchsorted(est.t_s, t), 1, len(est.t_s) - 1))
+        w = (t - est.t_s[i - 1]) / max(est.t_s[i] - est.t_s[i - 1], 1e-12)
+        p = (1 - w) * est.p_n_m[i - 1] + w * est.p_n_m[i]
+        R = est.R_nb[i if w >= 0.5 else i - 1]
+        fix_n = np.asarray(est.frame.geodetic_to_enu(fix.lat_deg, fix.lon_deg, fix.h_m), float).reshape(3)
+        out.append(GnssResidual(fix.name, t, p + R @ lever - fix_n, np.asarray(fix.sigma_enu_m, float)))
+    return tuple(out)

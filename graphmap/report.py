@@ -23,7 +23,7 @@ import numpy as np
 
 import graphmap
 from graphmap.evaluate import (SLIP_WEIGHT_THRESHOLD, AxisStats, Centreline, ErrorSet, Metrics,
-                               slip_intervals)
+                               gnss_residuals, slip_intervals)
 from graphmap.results import TrajectoryEstimate
 from graphmap.rundata import Run
 from graphmap.units import RAD_TO_DEG
@@ -199,6 +199,23 @@ def _calibration(est: TrajectoryEstimate, m: Metrics | None) -> str:
     return _table(["parameter", "estimate", "1σ", "truth (simulator)", "error"], rows)
 
 
+GNSS_CHECK_LIMIT = 3.0  # a fix more than this many of its sigmas off the estimate is flagged
+
+
+def _gnss_check(est: TrajectoryEstimate, run: Run) -> str:
+    res = gnss_residuals(est, run)
+    if not res:
+        return "<p>No GNSS fix with a time to compare.</p>"
+    rows = [[_e(r.name), _f(r.t_s, 1), *(_f(x, 3) for x in r.residual_enu_m),
+             *(_f(x, 3) for x in r.sigma_enu_m), _f(r.normalised, 1),
+             "check the fix" if r.normalised > GNSS_CHECK_LIMIT else "ok"] for r in res]
+    return (_table(["fix", "t [s]", "Δe [m]", "Δn [m]", "Δu [m]", "σe [m]", "σn [m]", "σu [m]",
+                    "max |Δ/σ|", ""], rows)
+            + f'<p class="small">Estimate at the GNSS point minus the fix. A fix more than '
+              f"{GNSS_CHECK_LIMIT:g}σ off is either wrong (antenna height, the wrong point) or fought by "
+              "the rest of the data; the estimate uses every fix with its sigma.</p>")
+
+
 def render_report(run: Run, est: TrajectoryEstimate, cl: Centreline, m: Metrics | None,
                   figures: Mapping[str, bytes], *, resolved_config: Mapping | None = None,
                   files: Sequence[str] = (), generated_utc: _dt.datetime | None = None) -> str:
@@ -226,6 +243,8 @@ def render_report(run: Run, est: TrajectoryEstimate, cl: Centreline, m: Metrics 
     if "uncertainty" in figures:
         body.append("<h2>Uncertainty</h2>")
         fig("uncertainty")
+    body.append("<h2>GNSS fixes against the estimate</h2>")
+    body.append(_gnss_check(est, run))
     body.append("<h2>Calibration estimates</h2>")
     body.append(_calibration(est, m))
     body.append("<h2>Still periods and slips</h2>")

@@ -378,3 +378,21 @@ def test_nearest_on_polyline_equals_brute_force(M, K):
     d_brute = np.min(np.linalg.norm(q - pts[:, None, :], axis=2), axis=1)
     d = np.linalg.norm(nearest_on_polyline(pts, line) - pts, axis=1)
     np.testing.assert_allclose(d, d_brute, atol=1e-12)
+
+
+def test_gnss_residuals_at_the_still_periods_and_with_the_lever_arm():
+    import dataclasses
+
+    from graphmap.config import GnssConfig
+    from graphmap.evaluate import gnss_residuals
+
+    run = make_run()
+    res = gnss_residuals(make_estimate(run, (0.01, -0.02, 0.1)), run)
+    assert [r.name for r in res] == ["entry", "exit"]
+    assert res[0].t_s == pytest.approx(0.5 * STILL_S)
+    for r in res:
+        np.testing.assert_allclose(r.residual_enu_m, [0.01, -0.02, 0.1], atol=1e-7)
+        assert r.normalised == pytest.approx(0.1 / 0.02, rel=1e-5)
+    lever = dataclasses.replace(run, config=dataclasses.replace(run.config, gnss=GnssConfig(np.array([0.0, 0.0, 1.0]))))
+    res = gnss_residuals(make_estimate(lever), lever)  # R_nb = I here: the GNSS point is 1 m up
+    np.testing.assert_allclose(res[1].residual_enu_m, [0.0, 0.0, 1.0], atol=1e-7)
