@@ -14,6 +14,9 @@ update, and every later keyframe in one iSAM2 update of its own:
 - new values are the IMU prediction from the current estimate (``pim.predict``);
 - GNSS priors enter when the fix arrives (the exit fix when the probe reaches the exit);
   the update that takes a fix is followed by ``fix_iterations`` relinearising updates;
+- keyframes behind the relinearisation window are marginalised out of iSAM2
+  (``marginalize_frozen``; their factors and estimates kept here), so an update costs the
+  same at any chainage; the exit fix and the final estimate rebuild iSAM2 from every factor;
 - ``finish()`` ends the stream; ``final_estimate()`` iterates Gauss-Newton through
   iSAM2 with every variable relinearised (``final_relinearisation``) and returns a
   ``TrajectoryEstimate`` densified at the IMU rate like fg-batch's.
@@ -26,6 +29,7 @@ about 5x faster updates).
 
 from __future__ import annotations
 
+import heapq
 import logging
 import time
 from dataclasses import dataclass
@@ -75,6 +79,15 @@ def _merge(base: gtsam.Values, extra: gtsam.Values) -> gtsam.Values:
                            extra.atConstantBias(key) if gtsam.Symbol(key).chr() == ord("b") else extra.atVector(key))
     out.insert(missing)
     return out
+
+
+_KF_LETTERS = frozenset(ord(c) for c in "xvbqc")
+
+
+def _oldest_keyframe(f) -> int:
+    """The oldest keyframe index among a factor's variables (chained C(i) count as keyframe i)."""
+    idx = [gtsam.Symbol(k).index() for k in f.keys() if gtsam.Symbol(k).chr() in _KF_LETTERS]
+    return min(idx) if idx else 1 << 60
 
 
 def _rot_z(a: float) -> np.ndarray:
@@ -162,6 +175,14 @@ class OnlineSmoother:
         self._snapped = False
         self._frozen = gtsam.KeyList()  # keys held at their linearisation point (old keyframes)
         self._n_frozen = 0
+        # marginalised keyframes (OnlineOptions.marginalize_frozen): 0.._n_marg-1 are out of iSAM2;
+        # their factors and their estimate at marginalisation are kept here for the rebuilds
+        self._marg_on = (self.options.marginalize_frozen and self.options.chronological_ordering
+                         and self.options.calibration_chain)
+        self._n_marg = 0
+        self._marg_factors: list = []
+        self._marg_values = gtsam.Values()
+        self._marg_heap: list = []  # (oldest keyframe of a factor in iSAM2, iSAM2 index)
         self._reanchored: float | None = None
         self._records: list[tuple[int, float, int]] = []  # (IMU index, time, count) per keyframe
         self._p_start = np.zeros(3)
@@ -257,6 +278,7 @@ class OnlineSmoother:
                       OdometerData(np.asarray(self._od_t), np.asarray(self._od_count, np.int64)),
                       tuple(self._fix_objects.values()))
         b.gnss_priors = list(self._gnss_priors)
+        self._unmarginalise()
         if o.final_relinearisation:
             factors, est = None, None
             if b.calibration_chain:
@@ -513,11 +535,15 @@ class OnlineSmoother:
         try:
             if freeze:
                 self._age_out()
+                if self._marg_on and self._touches_marginalised(new):
+                    self._unmarginalise()  # e.g. a late GNSS fix on an old keyframe
+                self._marginalise()
             up = self._update_params(values, full=not freeze)
             if idx:
                 up.removeFactorIndices = idx
-            if freeze and self._frozen.size():
-                up.noRelinKeys = self._frozen
+            frozen = self._frozen_keys() if self._marg_on else self._frozen
+            if freeze and frozen.size():
+                up.noRelinKeys = frozen
             res = self._isam.update(graph, values, up)
         except RuntimeError as exc:
             if self._factorization == "QR":
@@ -526,6 +552,7 @@ class OnlineSmoother:
                         str(exc).strip().splitlines()[0])
             theta = gtsam.Values(self._theta) if self._theta is not None else gtsam.Values()
             theta = _merge(theta, values)  # a failed update may have inserted some of them
+            theta = _merge(theta, self._marg_values)
             self._rebuild([f for f in self._live_factors() if id(f) not in {id(r) for r in remove}] + new, theta,
                           "QR")
             self._after_update()
@@ -555,7 +582,10 @@ class OnlineSmoother:
         if full or not self.options.chronological_ordering or self.builder is None:
             return up
         K = self.builder.n_keyframes
-        j0 = max(0, min(self._n_frozen - 2, K - 2))
+        # marginalising: every keyframe still in iSAM2 (a bounded window) is re-eliminated in time
+        # order, so the oldest are always leaves (marginalizeLeaves needs the keys it removes
+        # eliminated before those it keeps in each clique)
+        j0 = self._n_marg if self._marg_on else max(0, min(self._n_frozen - 2, K - 2))
         theta = self._theta
         new = values if values is not None else gtsam.Values()
         groups = gtsam.KeyGroupMap()
@@ -588,19 +618,86 @@ class OnlineSmoother:
                 self._frozen.push_back(key)
             self._n_frozen += 1
 
+    def _kf_keys(self, j: int) -> tuple:
+        q = self.builder.final_stage().quantisation == "state"
+        return (X(j), V(j), B(j)) + ((Q(j),) if q else ()) + (C(j),)
+
+    def _frozen_keys(self) -> gtsam.KeyList:
+        """The frozen keys still in iSAM2 (marginalised ones are gone)."""
+        out = gtsam.KeyList()
+        for j in range(self._n_marg, self._n_frozen):
+            for key in self._kf_keys(j):
+                out.push_back(key)
+        return out
+
+    def _touches_marginalised(self, factors: list) -> bool:
+        if not self._n_marg:
+            return False
+        return any(_oldest_keyframe(f) < self._n_marg for f in factors)
+
+    def _marginalise(self) -> None:
+        """Marginalise out of iSAM2 the frozen keyframes but the newest frozen one
+        (OnlineOptions.marginalize_frozen), keeping their factors and estimate in Python."""
+        if not self._marg_on:
+            return
+        m = self._n_frozen - 1
+        if m <= self._n_marg:
+            return
+        keys = [key for j in range(self._n_marg, m) for key in self._kf_keys(j)]
+        keys = [key for key in keys if self._theta.exists(key)]
+        if not keys:  # the first update: nothing in iSAM2 yet
+            return
+        est = self._isam.calculateEstimate(keys)
+        kl = gtsam.KeyList()
+        for key in keys:
+            kl.push_back(key)
+        try:
+            self._isam.marginalizeLeaves(kl)
+        except RuntimeError as exc:  # not leaves (a tree not in time order): stop marginalising
+            log.warning("marginalising keyframes %d..%d failed (%s): marginalisation off",
+                        self._n_marg, m - 1, str(exc).strip().splitlines()[0] if str(exc).strip() else exc)
+            self._marg_on = False
+            return
+        if self._isam.valueExists(keys[0]) or self._isam.valueExists(keys[-1]):
+            raise RuntimeError("ISAM2.marginalizeLeaves left marginalised keys in the tree")
+        self._marg_values.insert(est)
+        h = self._marg_heap
+        while h and h[0][0] < m:
+            _, i = heapq.heappop(h)
+            f = self._factors[i]
+            if f is not None:
+                self._marg_factors.append(f)
+                self._factors[i] = None
+                self._index.pop(id(f), None)
+        self._n_marg = m
+
+    def _unmarginalise(self) -> None:
+        """iSAM2 rebuilt over every factor (the marginalised keyframes' ones too) at the
+        current estimate merged with the marginalised keyframes' (one batch update)."""
+        if not self._n_marg:
+            return
+        est = _merge(self._isam.calculateEstimate(), self._marg_values)
+        self._rebuild(self._live_factors(), est, self._factorization)
+        self._after_update()
+
     def _store(self, f, j: int) -> None:
         while len(self._factors) <= j:
             self._factors.append(None)
         self._factors[j] = f
         self._index[id(f)] = j
+        if self._marg_on:
+            heapq.heappush(self._marg_heap, (_oldest_keyframe(f), j))
 
     def _live_factors(self) -> list:
-        return [f for f in self._factors if f is not None]
+        return self._marg_factors + [f for f in self._factors if f is not None]
 
     def _rebuild(self, factors: list, values: gtsam.Values, factorization: str) -> None:
         """A new iSAM2 over ``factors`` from ``values`` (one batch update)."""
         self._isam = self._new_isam(factorization)
         self._factors, self._index = [], {}
+        # every factor is back in iSAM2, ordered by COLAMD (old keyframes no longer leaves)
+        self._marg_on, self._n_marg = False, 0
+        self._marg_factors, self._marg_values, self._marg_heap = [], gtsam.Values(), []
         g = gtsam.NonlinearFactorGraph()
         for f in factors:
             g.add(f)
@@ -617,7 +714,7 @@ class OnlineSmoother:
         relin = 0
         for _ in range(n):
             relin += self._isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(),
-                                       self._update_params()).getVariablesRelinearized()
+                                       self._update_params(full=not self._marg_on)).getVariablesRelinearized()
             self._update_count += 1
         return relin
 
@@ -679,6 +776,7 @@ class OnlineSmoother:
         off would relinearise the robust odometer factors at points where Tukey rejects
         them for good."""
         self._snapped = True
+        self._unmarginalise()
         b = self.builder
         est = self._isam.calculateEstimate()
         est.insert(values)

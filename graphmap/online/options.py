@@ -62,6 +62,14 @@ class OnlineOptions:
     so in iSAM2 it sits in every clique's separator, and the back-substitution after each
     update (which re-eliminates C with the newest keyframe) reaches every clique (1 km: 5.5
     ms of 26 ms per update at 900 m, growing with the chainage)."""
+    marginalize_frozen: bool = True
+    """Marginalise the frozen keyframes (older than relinearize_window_s, less one) out of
+    iSAM2 (ISAM2.marginalizeLeaves; with chronological_ordering they are the tree's
+    leaves), keeping their factors and last estimate in Python: iSAM2 then holds only the
+    recent stretch, and its relinearisation check no longer walks the whole pass. A GNSS
+    fix on a marginalised keyframe, the exit fix (heading snap) and the final estimate
+    first rebuild iSAM2 from every kept factor (the whole pass again), so the final
+    relinearisation is unchanged."""
     relinearize_skip: int = 1
     """Check for relinearisation every this many updates (1: every keyframe)."""
     factorization: str = "QR"

@@ -183,10 +183,11 @@ def test_replay_of_a_run_directory_writes_online_csv(run, tmp_path):
 def test_calibration_chain_factors_are_the_batch_ones_on_c(run):
     """With OnlineOptions.calibration_chain the odometer factors of increment i sit on C(i)
     (tied C(i) = C(i+1)); each equals fg-batch's factor on the single C when C = C(i), and
-    the chain links hold (C(i) all equal to well below C's resolution)."""
+    the chain links hold (C(i) all equal to well below C's resolution). (Marginalisation off:
+    every C(i) stays in iSAM2.)"""
     import gtsam
 
-    sm = online.smoother_for(run)
+    sm = online.smoother_for(run, OnlineOptions(marginalize_frozen=False))
     for ev in events(run, sm.stationary_s):
         if ev.t_s > 110.0:  # mid-pull, past the slip
             break
@@ -219,3 +220,29 @@ def test_calibration_chain_factors_are_the_batch_ones_on_c(run):
         n_odo += 1
     K = b.n_keyframes
     assert n_link == K - 1 and n_odo == 2 * (K - 2)
+
+
+def test_frozen_keyframes_are_marginalised_and_kept_for_the_rebuild(run):
+    """OnlineOptions.marginalize_frozen: mid-pull, the keyframes behind the relinearisation
+    window are out of iSAM2 (it holds a bounded stretch), their factors and estimates are
+    kept in Python (no factor lost), and the final estimate is the same as without it."""
+    sm = online.smoother_for(run)
+    ref = online.smoother_for(run, OnlineOptions(marginalize_frozen=False))
+    for ev in events(run, sm.stationary_s):
+        if ev.t_s > 110.0:
+            break
+        for s in (sm, ref):
+            if isinstance(ev, ImuEvent):
+                s.add_imu(ev.t_s, ev.omega_b_rad_per_s, ev.f_b_m_per_s2)
+            elif isinstance(ev, OdometerEvent):
+                s.add_odometer(ev.t_s, ev.count)
+            else:
+                s.add_gnss(ev.fix, ev.t_s)
+    K = sm.builder.n_keyframes
+    assert sm._marg_on and sm._n_marg >= K - 15
+    assert sm._isam.getLinearizationPoint().size() < 5 * 16
+    assert not sm._isam.valueExists(X(0)) and sm._marg_values.exists(X(0))
+    assert len(sm._live_factors()) == len(ref._live_factors())
+    # the newest keyframe's live estimate agrees with the full iSAM2's
+    dp = np.linalg.norm(sm.current().p_n_m - ref.current().p_n_m)
+    assert dp < 0.05
