@@ -42,9 +42,12 @@ estimators:
     section_min_length_m: 3.0
     section_max_turn_rad: 0.008726646259971648
     joints: true
+    joint_events: auto
+    shock_min_peak_m_per_s2: 1.0
     joint_sigma_m: 0.01
     joint_kernel: tukey
     joint_kernel_threshold: 4.685
+    joint_polyline_tolerance_m: 0.001
     joint_min_bend_rad: 0.03490658503988659
     control_points: true
     two_way_sigma_m: 0.005
@@ -67,9 +70,12 @@ estimators:
     relinearize_calibration: 0.002
     relinearize_pulse_fraction_m: 0.001
     relinearize_window_s: 10.0
+    chronological_ordering: true
+    calibration_chain: true
+    marginalize_frozen: true
     relinearize_skip: 1
     factorization: QR
-    wildfire_threshold: 0.001
+    wildfire_threshold: 1.0
     slip_gate_sigma: 5.0
     slip_gate_speed_sigma_m_per_s: 0.03
     fix_iterations: 3
