@@ -456,6 +456,19 @@ def _yfloat(x: float) -> str:
     return s
 
 
+def _yunit(x_si: float, si_per_unit: float) -> str:
+    """``x_si`` written in a unit (``x_si / si_per_unit``) as the shortest decimal that
+    the reader's ``value * si_per_unit`` turns back into exactly ``x_si``: 0.03 deg/s/rtHz,
+    not the 0.029999999999999995 that dividing by the factor gives."""
+    x_si = float(x_si)
+    v = x_si / si_per_unit
+    for digits in range(1, 18):
+        s = f"{v:.{digits}g}"
+        if float(s) * si_per_unit == x_si:
+            return _yfloat(float(s))
+    return _yfloat(v)
+
+
 def _yvec(v) -> str:
     return "[" + ", ".join(_yfloat(x) for x in np.asarray(v, float).ravel()) + "]"
 
@@ -482,9 +495,9 @@ def run_config_to_yaml(cfg: RunConfig) -> str:
         "imu:",
         f"  axes: {axes}  # imu.csv axes; R_body_from_sensor (body = FRD)",
         f"  gyro_noise_deg_per_s_rthz: "
-        f"{_yfloat(imu.gyro_noise_rad_per_s_rthz / units.DEG_PER_S_RTHZ_TO_RAD_PER_S_RTHZ)}",
+        f"{_yunit(imu.gyro_noise_rad_per_s_rthz, units.DEG_PER_S_RTHZ_TO_RAD_PER_S_RTHZ)}",
         f"  gyro_bias_instability_deg_per_h: "
-        f"{_yfloat(imu.gyro_bias_instability_rad_per_s / units.DEG_PER_H_TO_RAD_PER_S)}",
+        f"{_yunit(imu.gyro_bias_instability_rad_per_s, units.DEG_PER_H_TO_RAD_PER_S)}",
         f"  accel_noise_m_per_s2_rthz: {_yfloat(imu.accel_noise_m_per_s2_rthz)}",
         f"  accel_bias_instability_m_per_s2: {_yfloat(imu.accel_bias_instability_m_per_s2)}",
         f"  bias_correlation_time_s: {_yfloat(imu.bias_correlation_time_s)}",
@@ -539,8 +552,8 @@ def sim_truth_to_yaml(truth: SimulationTruth) -> str:
     return "\n".join([
         "# What only the simulator knows: the true sensor errors of this run.",
         f"odometer_scale_error: {_yfloat(truth.odometer_scale_error)}  # total k, measured = (1 + k) * true",
-        f"mount_pitch_deg: {_yfloat(truth.mount_pitch_rad / units.DEG_TO_RAD)}",
-        f"mount_heading_deg: {_yfloat(truth.mount_heading_rad / units.DEG_TO_RAD)}",
+        f"mount_pitch_deg: {_yunit(truth.mount_pitch_rad, units.DEG_TO_RAD)}",
+        f"mount_heading_deg: {_yunit(truth.mount_heading_rad, units.DEG_TO_RAD)}",
         f"gyro_bias_turn_on_deg_per_h: "
         f"{_yvec(np.asarray(truth.gyro_bias_turn_on_rad_per_s, float) / units.DEG_PER_H_TO_RAD_PER_S)}",
         f"accel_bias_turn_on_m_per_s2: {_yvec(truth.accel_bias_turn_on_m_per_s2)}",

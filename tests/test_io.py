@@ -851,3 +851,12 @@ def test_pos_files_errors_name_run_yaml_and_the_line(run_dir):
     expect_error(run_dir, f"run.yaml:{line}: ", "fix 'exit' is also a row of gnss.csv")
     _drop_gnss_rows(run_dir, ("entry", "exit"))  # exit from its .pos file; entry from nowhere
     expect_error(run_dir, "run.yaml", "no 'entry' fix")
+
+
+def test_unit_conversions_are_written_as_their_decimal(run_dir):
+    """0.03 deg/s/rtHz is written as 0.03 (not 0.029999999999999995, what rad -> deg
+    division gives) and still reads back to the identical radians."""
+    text = (run_dir / "run.yaml").read_text()
+    assert "gyro_noise_deg_per_s_rthz: 0.03\n" in text or "gyro_noise_deg_per_s_rthz: 0.03 " in text
+    assert "gyro_bias_instability_deg_per_h: 18.0" in text
+    assert io.load_run(run_dir).config.imu.gyro_noise_rad_per_s_rthz == make_config().imu.gyro_noise_rad_per_s_rthz
