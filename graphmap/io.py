@@ -100,6 +100,7 @@ from graphmap.rundata import (
     TruthCentreline,
     TruthTrajectory,
 )
+from graphmap.yamlnodes import NodeReader, compose, line_of
 
 # --- file names ----------------------------------------------------------------
 RUN_YAML = "run.yaml"
@@ -167,116 +168,8 @@ SIM_TRUTH_KEYS = ("odometer_scale_error", "mount_pitch_deg", "mount_heading_deg"
 # =================================================================================
 # YAML with line numbers
 # =================================================================================
-def _line(node: yaml.Node | None) -> int | None:
-    return None if node is None else node.start_mark.line + 1
-
-
 def _compose(text: str, path: str | Path) -> yaml.Node | None:
-    try:
-        return yaml.compose(text, Loader=yaml.SafeLoader)
-    except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark or exc.context_mark
-        line = None if mark is None else mark.line + 1
-        raise InputError(path, line, f"invalid YAML: {exc.problem or exc}") from None
-    except yaml.YAMLError as exc:
-        raise InputError(path, None, f"invalid YAML: {exc}") from None
-
-
-class _Yaml:
-    """Typed access to composed YAML nodes, raising InputError with the node's line."""
-
-    def __init__(self, path: str | Path):
-        self.path = path
-        self._constructor = yaml.constructor.SafeConstructor()
-
-    def error(self, node: yaml.Node | None, message: str) -> InputError:
-        return InputError(self.path, _line(node), message)
-
-    def value(self, node: yaml.Node):
-        try:
-            return self._constructor.construct_object(node, deep=True)
-        except yaml.YAMLError as exc:
-            raise self.error(node, f"invalid value: {exc}") from None
-
-    def mapping(self, node: yaml.Node | None, what: str, allowed: Sequence[str],
-                required: Sequence[str] = (), owner: yaml.Node | None = None
-                ) -> dict[str, tuple[yaml.Node, yaml.Node]]:
-        """{key: (key_node, value_node)}; unknown, duplicate and missing keys are errors.
-        A missing key is reported on the line of ``owner`` (the key naming this mapping)."""
-        if not isinstance(node, yaml.MappingNode):
-            raise self.error(node, f"{what} must be a mapping of keys to values")
-        out: dict[str, tuple[yaml.Node, yaml.Node]] = {}
-        for key_node, value_node in node.value:
-            key = self.value(key_node) if isinstance(key_node, yaml.ScalarNode) else None
-            if not isinstance(key, str):
-                raise self.error(key_node, f"{what}: keys must be strings")
-            if key in out:
-                raise self.error(key_node, f"{what}: duplicate key {key!r}")
-            if key not in allowed:
-                raise self.error(key_node, f"{what}: unknown key {key!r} (allowed: {', '.join(allowed)})")
-            out[key] = (key_node, value_node)
-        for key in required:
-            if key not in out:
-                raise self.error(owner or node, f"{what}: missing required key {key!r}")
-        return out
-
-    def is_null(self, node: yaml.Node) -> bool:
-        return isinstance(node, yaml.ScalarNode) and node.tag == "tag:yaml.org,2002:null"
-
-    def string(self, node: yaml.Node, name: str) -> str:
-        v = self.value(node) if isinstance(node, yaml.ScalarNode) else None
-        if not isinstance(v, str) or not v.strip():
-            raise self.error(node, f"{name} must be a non-empty string")
-        return v
-
-    def number(self, node: yaml.Node, name: str, *, minimum: float | None = None,
-               positive: bool = False, maximum: float | None = None) -> float:
-        v = self.value(node) if isinstance(node, yaml.ScalarNode) else None
-        if isinstance(v, str) and node.style is None:  # YAML 1.1 reads 1e-3 as a string
-            try:
-                v = float(v)
-            except ValueError:
-                pass
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise self.error(node, f"{name} must be a number, got {_show(node)}")
-        v = float(v)
-        if not math.isfinite(v):
-            raise self.error(node, f"{name} must be finite, got {v}")
-        if positive and not v > 0:
-            raise self.error(node, f"{name} must be positive, got {v!r}")
-        if minimum is not None and v < minimum:
-            raise self.error(node, f"{name} must be >= {minimum!r}, got {v!r}")
-        if maximum is not None and v > maximum:
-            raise self.error(node, f"{name} must be <= {maximum!r}, got {v!r}")
-        return v
-
-    def sequence(self, node: yaml.Node, name: str, length: int | None = None) -> list[yaml.Node]:
-        if not isinstance(node, yaml.SequenceNode):
-            raise self.error(node, f"{name} must be a list, got {_show(node)}")
-        if length is not None and len(node.value) != length:
-            raise self.error(node, f"{name} must have {length} elements, got {len(node.value)}")
-        return list(node.value)
-
-    def vector3(self, node: yaml.Node, name: str) -> np.ndarray:
-        items = self.sequence(node, name, 3)
-        return np.array([self.number(n, f"{name}[{i}]") for i, n in enumerate(items)])
-
-    def windows(self, node: yaml.Node, name: str) -> tuple[tuple[float, float], ...]:
-        out = []
-        for i, item in enumerate(self.sequence(node, name)):
-            pair = self.sequence(item, f"{name}[{i}]", 2)
-            t0 = self.number(pair[0], f"{name}[{i}][0]")
-            t1 = self.number(pair[1], f"{name}[{i}][1]")
-            if not t1 > t0:
-                raise self.error(item, f"{name}[{i}]: window end {t1!r} must be after its start {t0!r}")
-            out.append((t0, t1))
-        return tuple(out)
-
-
-def _show(node: yaml.Node) -> str:
-    if isinstance(node, yaml.ScalarNode):
-        return repr(node.value)
-    return "a list" if isinstance(node, yaml.SequenceNode) else "a mapping"
+    return compose(text, path, lambda exc: f"invalid YAML: {getattr(exc, 'problem', None) or exc}")
 
 
 # =================================================================================
@@ -284,7 +177,7 @@ def _show(node: yaml.Node) -> str:
 # =================================================================================
 def parse_run_config(text: str, path: str | Path = RUN_YAML) -> RunConfig:
     """Parse the text of a run.yaml into a RunConfig (SI units, radians)."""
-    y = _Yaml(path)
+    y = NodeReader(path)
     root = _compose(text, path)
     if root is None:
         raise InputError(path, 1, "empty file; expected the run.yaml keys (format, name, imu, odometer)")
@@ -346,7 +239,7 @@ def parse_run_config(text: str, path: str | Path = RUN_YAML) -> RunConfig:
                      site=site, stationary_s=stationary, pipe_section_m=pipe_section)
 
 
-def _parse_axes(y: _Yaml, node: yaml.Node) -> tuple[np.ndarray, str]:
+def _parse_axes(y: NodeReader, node: yaml.Node) -> tuple[np.ndarray, str]:
     if isinstance(node, yaml.ScalarNode):
         label = y.value(node)
         if isinstance(label, str) and label in NAMED_AXES:
@@ -362,7 +255,7 @@ def _parse_axes(y: _Yaml, node: yaml.Node) -> tuple[np.ndarray, str]:
     return R, "matrix"
 
 
-def _parse_imu(y: _Yaml, node: yaml.Node, owner: yaml.Node) -> ImuModel:
+def _parse_imu(y: NodeReader, node: yaml.Node, owner: yaml.Node) -> ImuModel:
     m = y.mapping(node, "imu", IMU_KEYS, owner=owner)
 
     def num(key: str, default: float, **kw) -> float:
@@ -387,7 +280,7 @@ def _parse_imu(y: _Yaml, node: yaml.Node, owner: yaml.Node) -> ImuModel:
     )
 
 
-def _parse_odometer(y: _Yaml, node: yaml.Node, owner: yaml.Node) -> OdometerModel:
+def _parse_odometer(y: NodeReader, node: yaml.Node, owner: yaml.Node) -> OdometerModel:
     m = y.mapping(node, "odometer", ODOMETER_KEYS, ODOMETER_REQUIRED_KEYS, owner=owner)
     noise = (y.number(m["velocity_noise_m_per_s"][1], "odometer.velocity_noise_m_per_s", minimum=0.0)
              if "velocity_noise_m_per_s" in m else DEFAULT_ODOMETER_VELOCITY_NOISE_M_PER_S)
@@ -406,7 +299,7 @@ def _parse_odometer(y: _Yaml, node: yaml.Node, owner: yaml.Node) -> OdometerMode
     )
 
 
-def _parse_pos_files(y: _Yaml, item: tuple[yaml.Node, yaml.Node], path) -> tuple[PosFile, ...]:
+def _parse_pos_files(y: NodeReader, item: tuple[yaml.Node, yaml.Node], path) -> tuple[PosFile, ...]:
     """run.yaml gnss.pos_files: {fix name: path of an RTKLIB .pos file} (relative to the
     run directory; the file must exist)."""
     key_node, node = item
@@ -424,7 +317,7 @@ def _parse_pos_files(y: _Yaml, item: tuple[yaml.Node, yaml.Node], path) -> tuple
         if not target.is_file():
             raise y.error(v, f"gnss.pos_files.{name}: {target} "
                              f"{'does not exist' if not target.exists() else 'is not a regular file'}")
-        out.append(PosFile(name, rel, _line(k)))
+        out.append(PosFile(name, rel, line_of(k)))
     return tuple(out)
 
 
@@ -528,7 +421,7 @@ def run_config_to_yaml(cfg: RunConfig) -> str:
 # =================================================================================
 def parse_sim_truth(text: str, path: str | Path = SIM_TRUTH_YAML) -> SimulationTruth:
     """Parse sim_truth.yaml (angles in degrees, gyro biases in deg/h) into SI units."""
-    y = _Yaml(path)
+    y = NodeReader(path)
     root = _compose(text, path)
     if root is None:
         raise InputError(path, 1, "empty file")

@@ -1,8 +1,10 @@
 """Small helpers for reading YAML configuration with line numbers in errors.
 
-``read_yaml(text, path)`` returns a ``Node`` tree: plain Python values plus, for
+``read_yaml(text, path)`` returns a ``Section`` tree: plain Python values plus, for
 every mapping key and sequence item, the 1-based line where it was written, so a
-bad value is reported as ``file:line: what is wrong``.
+bad value is reported as ``file:line: what is wrong``. The YAML is composed by
+``graphmap.yamlnodes``; the tree is built eagerly because ``Section.take`` hands
+out plain values and ``finish`` rejects the keys nobody took.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from typing import Any
 import yaml
 
 from graphmap.errors import InputError
+from graphmap.yamlnodes import compose, construct, line_of
 
 
 @dataclass
@@ -120,27 +123,23 @@ def _convert(node: yaml.Node, path: str, where: str) -> Any:
         values: dict[str, Any] = {}
         lines: dict[str, int] = {}
         for k, v in node.value:
-            key = yaml.safe_load(yaml.serialize(k)) if not isinstance(k, yaml.ScalarNode) else k.value
+            key = construct(k) if not isinstance(k, yaml.ScalarNode) else k.value
             if not isinstance(key, str):
-                raise InputError(path, k.start_mark.line + 1, f"keys must be strings, got {key!r}")
+                raise InputError(path, line_of(k), f"keys must be strings, got {key!r}")
             if key in values:
-                raise InputError(path, k.start_mark.line + 1, f"duplicate key '{key}'")
+                raise InputError(path, line_of(k), f"duplicate key '{key}'")
             values[key] = _convert(v, path, f"{where}.{key}" if where else key)
-            lines[key] = k.start_mark.line + 1
-        return Section(path, where, node.start_mark.line + 1, values, lines)
+            lines[key] = line_of(k)
+        return Section(path, where, line_of(node), values, lines)
     if isinstance(node, yaml.SequenceNode):
-        return Items([_convert(v, path, where) for v in node.value], [v.start_mark.line + 1 for v in node.value])
-    return yaml.safe_load(yaml.serialize(node))
+        return Items([_convert(v, path, where) for v in node.value], [line_of(v) for v in node.value])
+    return construct(node)
 
 
 def read_yaml(text: str, path: str | Path) -> Section:
     """Parse YAML text into a Section tree; syntax errors become InputError with the line."""
     path = str(path)
-    try:
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        raise InputError(path, None if mark is None else mark.line + 1, f"invalid YAML: {exc}") from None
+    node = compose(text, path, lambda exc: f"invalid YAML: {exc}")
     if node is None:
         raise InputError(path, 1, "empty file")
     root = _convert(node, path, "")

@@ -27,10 +27,10 @@ import numpy as np
 import yaml
 
 from graphmap.errors import InputError
-from graphmap.importers._yamlnode import MapReader, compose_file, line_of, scalar_value
 from graphmap.importers.timescales import gpst_seconds_from_datetime, utc_to_gpst_seconds
 from graphmap.units import (DEG_PER_H_TO_RAD_PER_S, DEG_TO_RAD, G_TO_M_PER_S2,
                             MG_TO_M_PER_S2)
+from graphmap.yamlnodes import MapReader, compose, line_of, scalar_value
 
 SPEC_FORMAT = "graphmap-import/1"
 
@@ -157,7 +157,7 @@ class ImportSpec:
 def load_import_spec(path: str | Path) -> ImportSpec:
     """Parse an import spec YAML file; InputError (file, line, problem) on anything wrong."""
     path = Path(path)
-    root = MapReader(path, compose_file(path), "spec")
+    root = MapReader(path, _compose_spec(path), "spec")
     fmt = root.str("format", SPEC_FORMAT)
     if fmt != SPEC_FORMAT:
         raise root.error("format", f"expected {SPEC_FORMAT!r}, got {fmt!r}")
@@ -176,6 +176,25 @@ def load_import_spec(path: str | Path) -> ImportSpec:
                       odometer=odometer, run=run)
     _check_distinct_columns(spec)
     return spec
+
+
+def _compose_spec(path: Path) -> yaml.Node:
+    """The root node of the spec file at ``path`` (a mapping), or InputError."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(path, None, "file not found") from None
+    except UnicodeDecodeError as exc:
+        raise InputError(path, None, f"not UTF-8 text ({exc.reason})") from None
+    except OSError as exc:
+        raise InputError(path, None, f"cannot read: {exc.strerror}") from None
+    node = compose(text, path, lambda exc: f"YAML syntax error: {exc.problem}"
+                   if isinstance(exc, yaml.MarkedYAMLError) else f"YAML error: {exc}")
+    if node is None:
+        raise InputError(path, None, "empty file")
+    if not isinstance(node, yaml.MappingNode):
+        raise InputError(path, line_of(node), "the document must be a mapping of keys to values")
+    return node
 
 
 def _parse_file(m: MapReader) -> FileLayout:
