@@ -2,7 +2,7 @@ format: graphmap-run/1
 name: "thesis-w-pipe-a-to-b"
 imu:
   axes: FRD  # imu.csv axes; R_body_from_sensor (body = FRD)
-  gyro_noise_deg_per_s_rthz: 0.029999999999999995
+  gyro_noise_deg_per_s_rthz: 0.03
   gyro_bias_instability_deg_per_h: 18.0
   accel_noise_m_per_s2_rthz: 0.0008
   accel_bias_instability_m_per_s2: 0.0004
