@@ -15,8 +15,15 @@ from graphmap.errors import InputError
 log = logging.getLogger("graphmap")
 
 
-def _parser() -> argparse.ArgumentParser:
+def _figure_workers_option(s: argparse.ArgumentParser) -> None:
     from graphmap.figure_workers import DEFAULT_WORKERS
+
+    s.add_argument("--figure-workers", type=int, default=DEFAULT_WORKERS, metavar="N",
+                   help=f"processes that draw the figures, started before the estimate so that they load "
+                        f"matplotlib meanwhile (default {DEFAULT_WORKERS}; 0: draw them in this process)")
+
+
+def _parser() -> argparse.ArgumentParser:
     from graphmap.pipeline import DEFAULT_METHOD, METHODS
 
     p = argparse.ArgumentParser(prog="graphmap", description="Map a buried pipe's 3-D centreline from one "
@@ -42,9 +49,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="output directory (replaced if it exists)")
     s.add_argument("--method", default=DEFAULT_METHOD, choices=METHODS, help=f"default {DEFAULT_METHOD}")
     s.add_argument("--config", help="estimator options YAML (see configs/estimators.yaml)")
-    s.add_argument("--figure-workers", type=int, default=DEFAULT_WORKERS, metavar="N",
-                   help=f"processes that draw the figures, started before the estimate so that they load "
-                        f"matplotlib meanwhile (default {DEFAULT_WORKERS}; 0: draw them in this process)")
+    _figure_workers_option(s)
 
     s = sub.add_parser("online", help="replay a run as a live stream through iSAM2 (the operator's view): "
                        "online.csv logs every incremental estimate and its latency")
@@ -53,17 +58,13 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--realtime", action="store_true", help="replay at the speed of the survey "
                    "(default: as fast as possible)")
     s.add_argument("--config", help="estimator options YAML (sections fg, online)")
-    s.add_argument("--figure-workers", type=int, default=DEFAULT_WORKERS, metavar="N",
-                   help=f"processes that draw the figures, started before the estimate so that they load "
-                        f"matplotlib meanwhile (default {DEFAULT_WORKERS}; 0: draw them in this process)")
+    _figure_workers_option(s)
 
     s = sub.add_parser("compare", help="every method on one run: a table like thesis Table 6.2, and plots")
     s.add_argument("run_dir")
     s.add_argument("--out", required=True)
     s.add_argument("--config", help="estimator options YAML")
-    s.add_argument("--figure-workers", type=int, default=DEFAULT_WORKERS, metavar="N",
-                   help=f"processes that draw the figures, started before the estimate so that they load "
-                        f"matplotlib meanwhile (default {DEFAULT_WORKERS}; 0: draw them in this process)")
+    _figure_workers_option(s)
 
     s = sub.add_parser("import", help="convert instrument logs into a run directory")
     imp = s.add_subparsers(dest="kind", required=True, metavar="KIND")
