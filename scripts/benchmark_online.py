@@ -129,14 +129,55 @@ def _mismatch(builder, gb, sol, sm, go, bnotes, est) -> list[str]:
             "graphmap.graph / graphmap.solvers, outside fg-isam2.", ""]
 
 
+def agreement(seeds, out: Path) -> str:
+    """fg-isam2's final estimate against fg-batch's, per seed of the reference pipe (with
+    the slip), without and with control points (configs/thesis_w_pipe.yaml,
+    control_points_every_m 7): the largest distance between the two at any output epoch."""
+    import dataclasses
+
+    from graphmap import pipeline
+    from graphmap.sim import load_sim_config, simulate
+
+    base = load_sim_config(ROOT / "configs" / "thesis_w_pipe.yaml")
+    rows = {}
+    for label, cfg in (("entry and exit fixes", base),
+                       ("+ control points every 7 m", dataclasses.replace(base, control_points_every_m=7.0))):
+        d = []
+        for seed in seeds:
+            run = simulate(cfg, seed=seed).forward
+            a, b = pipeline.estimate(run, "fg-batch"), pipeline.estimate(run, "fg-isam2")
+            n = min(len(a.t_s), len(b.t_s))
+            assert np.allclose(a.t_s[:n], b.t_s[:n])
+            d.append(1000.0 * float(np.max(np.linalg.norm(a.p_n_m[:n] - b.p_n_m[:n], axis=1))))
+        rows[label] = d
+        print(label, [round(x, 2) for x in d], flush=True)
+    md = ["# fg-isam2's final estimate against fg-batch", "",
+          f"`python scripts/benchmark_online.py --agreement-seeds {len(seeds)}`: seeds {seeds[0]}-{seeds[-1]} of "
+          "configs/thesis_w_pipe.yaml with the 6 s slip, pass A; the largest distance between the two estimates "
+          "at any output epoch (target: <= 10 mm at every chainage).", "",
+          "| fixes | median [mm] | max [mm] | seeds over 10 mm |", "|---|---|---|---|"]
+    for label, d in rows.items():
+        md.append(f"| {label} | {np.median(d):.2f} | {max(d):.2f} | {sum(x > 10.0 for x in d)} |")
+    md += ["", "Per seed [mm]:", ""] + [f"- {label}: " + ", ".join(f"{x:.2f}" for x in d) for label, d in rows.items()]
+    text = "\n".join(md) + "\n"
+    atomic_write_text(out / "online_agreement.md", text)
+    return text
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(ROOT / "sample_runs" / "benchmarks"))
     ap.add_argument("--skip-1km", action="store_true")
     ap.add_argument("--skip-1km-batch", action="store_true", help="no fg-batch on the 1 km pipe (slow)")
+    ap.add_argument("--agreement-seeds", type=int, default=0, metavar="N",
+                    help="only compare fg-isam2's final estimate with fg-batch on seeds 1..N "
+                         "(writes online_agreement.md)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.agreement_seeds:
+        print(agreement(list(range(1, args.agreement_seeds + 1)), out))
+        return 0
 
     import matplotlib
 

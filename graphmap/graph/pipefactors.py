@@ -318,38 +318,46 @@ def wanted(o) -> bool:
     return bool(o.straight_sections or o.joints or o.control_points)
 
 
-def refine(builder, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, options, cal_key: int,
-           detection: SectionDetection | None = None):
-    """Add the pipe factors found on ``values`` (a solution of ``graph``) and re-solve from
-    it. Returns (graph with them, new solution, notes, PipeFactors).
-
-    With redescending kernels (Tukey) the factors are first solved under the convex
-    ``warm_start_kernel`` (Huber), as the odometer stages are: Tukey started from the
-    first solution would reject exactly the factors that contradict its errors
-    (measured: the last section of a run, bent 0.6 deg by the exit fix, had all its
-    axis factors rejected and kept the bend)."""
-    from graphmap.solvers.lm import optimize
-
+def staged_pipe_factors(builder, values: gtsam.Values, options, cal_key: int,
+                        detection: SectionDetection | None = None) -> list[PipeFactors]:
+    """The pipe factors found on ``values``, in the order the solves should take them:
+    with redescending kernels (Tukey) first under the convex ``warm_start_kernel``
+    (Huber), as the odometer stages are, then as configured (the last entry; both from
+    the same track and detection). Tukey started from the first solution would reject
+    exactly the factors that contradict its errors (measured: the last section of a run,
+    bent 0.6 deg by the exit fix, had all its axis factors rejected and kept the bend)."""
     o = options
     track = pass_track(builder, values, cal_key)
     pf = pipe_factors(builder, values, o, cal_key, track=track, detection=detection)
+    if pf.graph.size() == 0 or o.warm_start_kernel == "none" or "tukey" not in (o.straight_kernel,
+                                                                                   o.joint_kernel):
+        return [pf]
+    w = dict(kernel=o.warm_start_kernel, threshold=o.warm_start_kernel_threshold)
+    warm = o.with_(straight_kernel=w["kernel"], straight_kernel_threshold=w["threshold"],
+                   joint_kernel=w["kernel"], joint_kernel_threshold=w["threshold"])
+    return [pipe_factors(builder, values, warm, cal_key, track=track, detection=pf.detection), pf]
+
+
+def refine(builder, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, options, cal_key: int,
+           detection: SectionDetection | None = None):
+    """Add the pipe factors found on ``values`` (a solution of ``graph``) and re-solve from
+    it, stage by stage (``staged_pipe_factors``). Returns (graph with them, new solution,
+    notes, PipeFactors)."""
+    from graphmap.solvers.lm import optimize
+
+    o = options
+    stages = staged_pipe_factors(builder, values, o, cal_key, detection)
+    pf = stages[-1]
     notes = list(pf.notes)
     if pf.graph.size() == 0:
         return graph, values, notes, pf
-    stages = [o]
-    if o.warm_start_kernel != "none" and "tukey" in (o.straight_kernel, o.joint_kernel):
-        w = dict(kernel=o.warm_start_kernel, threshold=o.warm_start_kernel_threshold)
-        stages.insert(0, o.with_(straight_kernel=w["kernel"], straight_kernel_threshold=w["threshold"],
-                                 joint_kernel=w["kernel"], joint_kernel_threshold=w["threshold"]))
     g2 = graph
-    for st in stages:
-        pf_st = pf if st is o else pipe_factors(builder, values, st, cal_key, track=track,
-                                                detection=pf.detection)
+    for pf_st, kernel in zip(stages, [o.warm_start_kernel] * (len(stages) - 1) + [o.straight_kernel]):
         g2 = gtsam.NonlinearFactorGraph(graph)
         g2.push_back(pf_st.graph)
         res = optimize(g2, values, o.lm_settings(), prepare=builder.prepare)
         values = res.values
-        notes.append(f"pipe factors ({pf_st.graph.size()}, {st.straight_kernel}): {res.iterations} LM iterations, "
+        notes.append(f"pipe factors ({pf_st.graph.size()}, {kernel}): {res.iterations} LM iterations, "
                      f"error {res.initial_error:.4g} -> {res.final_error:.4g}"
                      f"{'' if res.converged else ' (not converged)'}")
     return g2, values, notes, pf

@@ -40,6 +40,7 @@ from gtsam.symbol_shorthand import B, C, Q, V, X
 
 from graphmap.alignment import HEADING_SIGMA_RAD, LEVEL_SIGMA_FLOOR_RAD, Alignment, level
 from graphmap.config import RunConfig
+from graphmap.factors import control_point as cp_factors
 from graphmap.factors import gnss as gnss_factors
 from graphmap.factors import odometer as odo
 from graphmap.geodesy import LocalFrame, R_nb_from_euler
@@ -164,6 +165,7 @@ class OnlineSmoother:
         self._fix_objects: dict[str, GnssFix] = {}
         self._in_graph: list[str] = []
         self._gnss_priors: list[GnssPrior] = []
+        self._fix_deltas: dict = {}  # name -> ImuDelta of a fix tied to an instant between keyframes
         # solver state
         self.builder: StreamingBuilder | None = None
         self._isam: gtsam.ISAM2 | None = None
@@ -287,12 +289,19 @@ class OnlineSmoother:
         pipe = _pipe_module()
         if pipe is not None and pipe.wanted(self.graph_options):
             # fg-batch's pipe factors (straight sections, joints, chainage control points),
-            # found on the solution as fg-batch finds them, enter as one more iSAM2 update
-            pf = pipe.pipe_factors(b, self._isam.calculateBestEstimate(), self.graph_options, CAL_KEY)
-            notes.extend(pf.notes)
-            if pf.graph.size():
-                self._isam_update(pf.graph, gtsam.Values())
-                notes.append(f"pipe factors ({pf.graph.size()}) added; "
+            # found on the solution as fg-batch finds them and in its stages (Huber, then
+            # Tukey in their place), each one more iSAM2 update and relinearisation
+            stages = pipe.staged_pipe_factors(b, self._isam.calculateBestEstimate(), self.graph_options, CAL_KEY)
+            notes.extend(stages[-1].notes)
+            previous: list = []
+            for i, pf in enumerate(stages):
+                if not pf.graph.size():
+                    continue
+                added = [pf.graph.at(j) for j in range(pf.graph.size())]
+                self._isam_update(pf.graph, gtsam.Values(), remove=previous)
+                previous = added
+                what = "warm start" if i < len(stages) - 1 else "final"
+                notes.append(f"pipe factors ({pf.graph.size()}, {what}) added; "
                              + self._relinearise_all("relinearisation"))
         sol = self._isam.calculateBestEstimate()  # full back-substitution (no wildfire)
         K = b.n_keyframes
@@ -733,15 +742,25 @@ class OnlineSmoother:
             return False
         t_kf = b.t_kf_s
         half = 0.5 * b.step * b.imu_dt_s
-        lever = self.config.gnss.lever_arm_b_m
         added = False
         for name in list(self._pending):
             t_target, p, sigma = self._fixes[name]
             if t_kf[-1] + half < t_target - _EPS_T:
                 continue  # its keyframe is still to come
             k = int(np.argmin(np.abs(t_kf - t_target)))
-            graph.add(gnss_factors.gnss_factor(X(k), p, lever, sigma))
-            self._gnss_priors.append(GnssPrior(name, k, p, sigma))
+            timed = self._fix_objects[name].t_s is not None
+            if timed and b.still_window[k] < 0 and abs(t_kf[k] - t_target) > 1e-6:
+                # passed while moving: tied to the instant from the keyframe before it, as
+                # fg-batch does (graphmap.factors.control_point), once the IMU has reached it
+                if t_kf[-1] < t_target - _EPS_T:
+                    continue
+                k = int(np.clip(np.searchsorted(t_kf, t_target, side="right") - 1, 0, len(t_kf) - 1))
+                self._fix_deltas[name] = self._imu_delta(k, t_target)
+                prior = GnssPrior(name, k, p, sigma, float(t_target))
+            else:
+                prior = GnssPrior(name, k, p, sigma)
+            graph.add(self._prior_factor(prior))
+            self._gnss_priors.append(prior)
             self._pending.remove(name)
             self._in_graph.append(name)
             log.info("GNSS fix %r enters at keyframe %d (t = %.1f s)", name, k, t_kf[k])
@@ -830,14 +849,36 @@ class OnlineSmoother:
                                                              "white"))
             for j in range(K):
                 rotated.insert(Q(j), np.array([q[j]]))
-        lever = self.config.gnss.lever_arm_b_m
         for fix in self._gnss_priors:
-            factors.append(gnss_factors.gnss_factor(X(fix.keyframe), fix.p_n_m, lever, fix.sigma_enu_m))
+            factors.append(self._prior_factor(fix))
         self._rebuild(factors, rotated, self._factorization)
         self._after_update()
         relin = K * 4 + self._iterate(self.options.fix_iterations)
         self._reanchored = float(dpsi)
         return self._record(k, t0, relin)
+
+    def _imu_delta(self, k: int, t_s: float):
+        """IMU increments from keyframe k to the instant t_s (held samples as the batch's)."""
+        b = self.builder
+        i0 = int(b.kf_index[k])
+        m1 = int(np.clip(np.searchsorted(self._t, t_s, side="right") - 1, i0, len(self._t) - 1))
+        t, om, f = b.hold(*self._raw(i0, min(m1 + 1, len(self._t) - 1)))
+        n = m1 - i0 + 1
+        if len(om) < n:  # the stream ends at t_s: hold the last sample as the batch does
+            om = np.vstack([om, om[-1:]])
+            f = np.vstack([f, f[-1:]])
+        dts = np.append(np.diff(t[:n]), max(float(t_s) - t[n - 1], 0.0))
+        return cp_factors.imu_delta(om[:n] - b.gyro_bias_hat, f[:n] - b.accel_bias_hat, dts)
+
+    def _prior_factor(self, prior: GnssPrior):
+        """The factor of a GNSS prior: at its keyframe, or (a fix with a time between
+        keyframes) at its instant from the keyframe before it."""
+        lever = self.config.gnss.lever_arm_b_m
+        if prior.t_s is None:
+            return gnss_factors.gnss_factor(X(prior.keyframe), prior.p_n_m, lever, prior.sigma_enu_m)
+        return cp_factors.control_point_factor(X(prior.keyframe), V(prior.keyframe), self._fix_deltas[prior.name],
+                                               self.builder.g_n, lever, prior.p_n_m,
+                                               gtsam.noiseModel.Diagonal.Sigmas(prior.sigma_enu_m))
 
     @staticmethod
     def _find_attitude_prior_list(factors):

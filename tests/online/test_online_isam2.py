@@ -151,3 +151,18 @@ def test_indeterminate_cholesky_update_is_retried_on_qr(run, batch):
     assert [x.keyframe for x in sm.history] == sorted({x.keyframe for x in sm.history})
     d = np.linalg.norm(est.p_n_m - batch.p_n_m, axis=1)
     assert d.max() <= 0.01, f"max {d.max():.4f} m"
+
+
+def test_final_estimate_matches_batch_with_control_points_passed_while_moving():
+    """Seed 2 with control points every 7 m (fixes with the time the probe passed them):
+    online they are tied to their instant from the keyframe before, as fg-batch ties
+    them, and the pipe factors enter in fg-batch's stages (Huber, then Tukey). Measured
+    before both: 76 mm from fg-batch (nearest-keyframe fixes; 56 mm on this seed without
+    control points, from the unstaged Tukey pipe factors)."""
+    cfg = dataclasses.replace(load_sim_config(CONFIG), return_pass=False, control_points_every_m=7.0)
+    run = simulate(cfg, seed=2).forward
+    assert sum(f.t_s is not None for f in run.gnss) == 3
+    est, batch = online.estimate(run), graph.estimate(run)
+    np.testing.assert_array_equal(est.t_s, batch.t_s)
+    d = np.linalg.norm(est.p_n_m - batch.p_n_m, axis=1)
+    assert d.max() <= 0.01, f"max {d.max():.4f} m"
