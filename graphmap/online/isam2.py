@@ -858,17 +858,14 @@ class OnlineSmoother:
         return self._record(k, t0, relin)
 
     def _imu_delta(self, k: int, t_s: float):
-        """IMU increments from keyframe k to the instant t_s (held samples as the batch's)."""
+        """IMU increments from keyframe k to the instant t_s, over the samples held as the
+        batch holds them (``graphmap.factors.control_point.imu_delta_between``)."""
         b = self.builder
         i0 = int(b.kf_index[k])
-        m1 = int(np.clip(np.searchsorted(self._t, t_s, side="right") - 1, i0, len(self._t) - 1))
-        t, om, f = b.hold(*self._raw(i0, min(m1 + 1, len(self._t) - 1)))
-        n = m1 - i0 + 1
-        if len(om) < n:  # the stream ends at t_s: hold the last sample as the batch does
-            om = np.vstack([om, om[-1:]])
-            f = np.vstack([f, f[-1:]])
-        dts = np.append(np.diff(t[:n]), max(float(t_s) - t[n - 1], 0.0))
-        return cp_factors.imu_delta(om[:n] - b.gyro_bias_hat, f[:n] - b.accel_bias_hat, dts)
+        i1 = min(int(np.searchsorted(self._t, t_s, side="right")), len(self._t) - 1)  # the sample after t_s
+        t, om, f = b.hold(*self._raw(i0, i1))
+        om, f = np.vstack([om, om[-1:]]), np.vstack([f, f[-1:]])  # the last row repeats, as in hold_samples
+        return cp_factors.imu_delta_between(t, om, f, b.gyro_bias_hat, b.accel_bias_hat, 0, t_s)
 
     def _prior_factor(self, prior: GnssPrior):
         """The factor of a GNSS prior: at its keyframe, or (a fix with a time between
