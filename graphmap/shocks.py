@@ -20,10 +20,10 @@ _MAD_TO_SIGMA = 1.4826
 
 @dataclass(frozen=True)
 class ShockSettings:
-    window_s: float = 0.25
-    min_peak_m_per_s2: float = 1.0
-    noise_factor: float = 10.0
-    min_separation_s: float = 0.3
+    window_s: float = 0.25  # moving-average window of the slow part removed [s]
+    min_peak_m_per_s2: float = 1.0  # a shock's high-passed magnitude is at least this ...
+    noise_factor: float = 10.0  # ... and this many times the robust noise level (MAD)
+    min_separation_s: float = 0.3  # samples above threshold closer than this are one shock
 
 
 @dataclass(frozen=True)
