@@ -39,7 +39,7 @@ from gtsam.symbol_shorthand import B, C, Q, V, X
 from graphmap.config import RunConfig
 from graphmap.factors import odometer as odo
 from graphmap.geodesy import LocalFrame
-from graphmap.online.preint import preintegrate_interval, rotation_chain
+from graphmap.online.preint import preintegrate_intervals, rotation_chains
 from graphmap.graph.builder import CAL_KEY, GnssPrior, GraphBuilder, OdometerStage, hold_samples, robust
 from graphmap.graph.options import GraphOptions
 from graphmap.rundata import ImuData, OdometerData, Run
@@ -201,29 +201,60 @@ class StreamingBuilder(GraphBuilder):
         return t, om[:-1], f[:-1]
 
     def _omega_nb(self, omega_hold: np.ndarray, R_start: np.ndarray) -> np.ndarray:
-        return omega_hold - (self.gyro_bias_hat + R_start.T @ self.omega_ie_n)[None, :]
+        """omega_hold (K, n, 3) less the gyro bias and the Earth rate resolved in R_start (K, 3, 3)."""
+        omega_ie_b = np.einsum("kji,j->ki", R_start, self.omega_ie_n)  # R^T omega_ie_n
+        return omega_hold - (self.gyro_bias_hat + omega_ie_b)[:, None, :]
 
-    def _interval(self, t: np.ndarray, omega_hold: np.ndarray, f_hold: np.ndarray, R_start: np.ndarray):
-        """Wheel preintegration of one interval (as GraphBuilder._preintegrate): samples
-        held over [t_m, t_m+1), Earth rate resolved in R_start."""
-        return preintegrate_interval(self._omega_nb(omega_hold, R_start), f_hold, np.diff(t),
-                                     self.run.config.odometer.lever_arm_b_m, self.accel_bias_hat)
+    @staticmethod
+    def _by_length(blocks) -> dict[int, list[int]]:
+        """Indices of the interval blocks, grouped by their number of samples (stacked together)."""
+        groups: dict[int, list[int]] = {}
+        for k, b in enumerate(blocks):
+            groups.setdefault(len(b[1]), []).append(k)
+        return groups
 
-    def _dR_first_pass(self, t: np.ndarray, omega_hold: np.ndarray, R_al: np.ndarray) -> np.ndarray:
-        """The interval's rotation increment with the Earth rate resolved in R_al (the
-        batch's first pass, which only chains attitudes)."""
-        return rotation_chain(self._omega_nb(omega_hold, R_al), np.diff(t))[-1]
+    def _dR_first_pass(self, blocks, R_al: np.ndarray) -> list[np.ndarray]:
+        """Per interval block, its rotation increment with the Earth rate resolved in R_al
+        (the batch's first pass, which only chains attitudes)."""
+        out = [None] * len(blocks)
+        for ks in self._by_length(blocks).values():
+            t = np.stack([blocks[k][0] for k in ks])
+            om = np.stack([blocks[k][1] for k in ks])
+            R = rotation_chains(self._omega_nb(om, np.broadcast_to(R_al, (len(ks), 3, 3))), np.diff(t, axis=1))
+            for i, k in enumerate(ks):
+                out[k] = R[i, -1].copy()
+        return out
 
-    def _add_interval(self, t, omega_hold, f_hold, count_end: int, R_start_second_pass: np.ndarray,
-                      p_start_n_m: np.ndarray | None = None):
-        if self.options.gravity_correction and p_start_n_m is not None:
-            # as GraphBuilder._gravity_anomaly_b (R_s^T (g(p) - g(origin)) per sample), with
-            # the anomaly at the interval's start (it changes by 2e-7 rad per metre)
-            dg_n = self.frame.gravity_at_n(np.asarray(p_start_n_m, float)[None])[0] - self.g_n
-            R_s = R_start_second_pass @ rotation_chain(self._omega_nb(omega_hold, R_start_second_pass),
-                                                       np.diff(t))[:-1]
-            f_hold = f_hold + np.einsum("nji,j->ni", R_s, dg_n)
-        pre = self._interval(t, omega_hold, f_hold, R_start_second_pass)
+    def _intervals(self, blocks, R_start: list[np.ndarray], p_start_n_m: list | None) -> list[tuple]:
+        """Wheel preintegration of interval blocks (as GraphBuilder._preintegrate), all at once:
+        samples held over [t_m, t_m+1), Earth rate resolved in R_start[k]; with the gravity
+        correction, the anomaly at p_start_n_m[k] folded into the specific force (as
+        GraphBuilder._gravity_anomaly_b: R_s^T (g(p) - g(origin)) per sample, with the anomaly
+        at the interval's start - it changes by 2e-7 rad per metre). Returns per block
+        (WheelPreintegration, the specific force the gtsam preintegration integrates)."""
+        out = [None] * len(blocks)
+        lever = self.run.config.odometer.lever_arm_b_m
+        gravity = self.options.gravity_correction and p_start_n_m is not None
+        for ks in self._by_length(blocks).values():
+            t = np.stack([blocks[k][0] for k in ks])
+            om = np.stack([blocks[k][1] for k in ks])
+            f = np.stack([blocks[k][2] for k in ks])
+            Rs = np.stack([np.asarray(R_start[k], float) for k in ks])
+            h = np.diff(t, axis=1)
+            omega = self._omega_nb(om, Rs)
+            R = rotation_chains(omega, h)
+            if gravity:
+                dg_n = self.frame.gravity_at_n(np.stack([np.asarray(p_start_n_m[k], float) for k in ks])) - self.g_n
+                R_s = Rs[:, None] @ R[:, :-1]
+                f = f + np.einsum("knji,kj->kni", R_s, dg_n)
+            pres = preintegrate_intervals(omega, f, h, lever, self.accel_bias_hat, R)
+            for i, k in enumerate(ks):
+                out[k] = (pres[i], f[i])
+        return out
+
+    def _add_interval(self, t, omega_hold, f_hold, count_end: int, pre: odo.WheelPreintegration):
+        """Record one interval: its wheel preintegration ``pre`` (``_intervals``), the gtsam
+        preintegration of (f_hold, omega_hold), the odometer increment to ``count_end``."""
         self.pre.append(pre)
         pim = gtsam.PreintegratedCombinedMeasurements(
             self.imu_params, gtsam.imuBias.ConstantBias(self.accel_bias_hat, self.gyro_bias_hat))
@@ -275,15 +306,17 @@ class StreamingBuilder(GraphBuilder):
         R_al = np.asarray(self._alignment.R_nb, float)
         n = len(index_t)
         # first pass: Earth rate resolved in R_al, chained backwards from the anchor
-        dR0 = [self._dR_first_pass(b[0], b[1], R_al) for b in blocks]
+        dR0 = self._dR_first_pass(blocks, R_al)
         R0 = [None] * n
         R0[-1] = R_al
         for k in range(n - 2, -1, -1):
             R0[k] = R0[k + 1] @ dR0[k].T
         self.R_chain0 = list(R0)
         self._append_keyframe(index_t[0][0], index_t[0][1], index_t[0][2])
+        done = self._intervals(blocks, R0[:-1], [p_start_n_m] * len(blocks) if p_start_n_m is not None else None)
         for k in range(1, n):
-            self._add_interval(*blocks[k - 1], index_t[k][2], R0[k - 1], p_start_n_m)
+            pre, f_hold = done[k - 1]
+            self._add_interval(blocks[k - 1][0], blocks[k - 1][1], f_hold, index_t[k][2], pre)
             self._append_keyframe(index_t[k][0], index_t[k][1])
         # second pass: the initial attitudes, chained with the second-pass increments
         R = [None] * n
@@ -296,13 +329,22 @@ class StreamingBuilder(GraphBuilder):
         """Keyframe k = n_keyframes from the interval block (t, omega_hold, f_hold) ending at
         IMU sample ``index`` (time t_end) with odometer count ``count_end``; ``p_start_n_m``
         the current estimate of the interval's first position (gravity); returns k."""
-        R_al_prev = self.R_chain0[-1]
-        R_al_pass = self._alignment.R_nb
-        dR0 = self._dR_first_pass(block[0], block[1], np.asarray(R_al_pass, float))
-        self.R_chain0.append(R_al_prev @ dR0)
-        self._add_interval(*block, count_end, R_al_prev, p_start_n_m)
-        self._append_keyframe(index, t_end)
-        self.initial.R_nb.append(self.initial.R_nb[-1] @ self.pre[-1].dR_end)
+        return self.extend_many([(index, t_end, count_end)], [block], [p_start_n_m])
+
+    def extend_many(self, index_t: list[tuple[int, float, int]], blocks, p_start_n_m: list) -> int:
+        """``extend`` for several keyframes in a row, their intervals preintegrated together:
+        index_t (sample index, time, odometer count) per keyframe, blocks and p_start_n_m per
+        interval (the one ending at that keyframe); returns the last keyframe's index."""
+        dR0 = self._dR_first_pass(blocks, np.asarray(self._alignment.R_nb, float))
+        R_start = []
+        for dR in dR0:  # first pass chained forward; each interval's Earth rate in its start's
+            R_start.append(self.R_chain0[-1])
+            self.R_chain0.append(self.R_chain0[-1] @ dR)
+        done = self._intervals(blocks, R_start, p_start_n_m if all(p is not None for p in p_start_n_m) else None)
+        for (index, t_end, count_end), block, (pre, f_hold) in zip(index_t, blocks, done):
+            self._add_interval(block[0], block[1], f_hold, count_end, pre)
+            self._append_keyframe(index, t_end)
+            self.initial.R_nb.append(self.initial.R_nb[-1] @ pre.dR_end)
         return self.n_keyframes - 1
 
     # --- GNSS -------------------------------------------------------------------------------

@@ -455,7 +455,15 @@ class OnlineSmoother:
         t_kf = np.array([r[1] for r in self._records])
         n_pre = int(np.argmin(np.abs(t_kf - al.t_s))) + 1
         prelude = self._records[:n_pre]
-        blocks = [b.hold(*self._raw(a[0], c[0])) for a, c in zip(prelude[:-1], prelude[1:])]
+        # every interval's block from one holding of the samples (per sample, as b.hold of each block)
+        i_first, i_last = self._records[0][0], self._records[-1][0]
+        t_all, om_all, f_all = b.hold(*self._raw(i_first, i_last))
+
+        def block(i0: int, i1: int):
+            a, c = i0 - i_first, i1 - i_first
+            return t_all[a:c + 1], om_all[a:c], f_all[a:c]
+
+        blocks = [block(a[0], c[0]) for a, c in zip(prelude[:-1], prelude[1:])]
         lever = np.asarray(self.config.gnss.lever_arm_b_m, float)
         entry = self._fixes.get("entry")
         p_start = entry[1] - np.asarray(al.R_nb, float) @ lever if entry else np.zeros(3)
@@ -463,9 +471,11 @@ class OnlineSmoother:
         p0 = entry[1] - b.initial.R_nb[0] @ lever if entry else np.zeros(3)
         b.set_anchor_position(p0)
         self._p_start = p0
-        for j in range(n_pre, len(self._records)):
-            idx, t, count = self._records[j]
-            b.extend(idx, t, b.hold(*self._raw(self._records[j - 1][0], idx)), count, p_n_m[j - 1])
+        later = range(n_pre, len(self._records))
+        if len(later):
+            b.extend_many([self._records[j] for j in later],
+                          [block(self._records[j - 1][0], self._records[j][0]) for j in later],
+                          [p_n_m[j - 1] for j in later])
         return b
 
     def _raw(self, i0: int, i1: int):

@@ -121,6 +121,42 @@ def test_streaming_builder_factors_equal_the_batch_builders(run, gravity_correct
             assert abs(g_on.at(i).error(sol) - e_ref) <= tol, (k, i)
 
 
+@pytest.mark.parametrize("gravity_correction", [False, True])
+def test_remade_builder_equals_the_one_grown_keyframe_by_keyframe(run, gravity_correction):
+    """The builder re-made after a heading rotation (``_make_builder``: every interval in one
+    vectorised call) equals one extended an interval at a time, as it grew live."""
+    go = GraphOptions(gravity_correction=gravity_correction)
+    sm = online.smoother_for(run, graph_options=go)
+    online.run_stream(run, sm)
+    al = sm.alignment
+    rng = np.random.default_rng(1)
+    records = list(sm._records)
+    positions = [rng.normal(0, 10.0, 3) for _ in records]
+    whole = sm._make_builder(al, go, positions)
+    n_pre = whole.anchor + 1
+    sm._records = records[:n_pre]
+    try:
+        grown = sm._make_builder(al, go, positions)
+    finally:
+        sm._records = records
+    for j in range(n_pre, len(records)):
+        idx, t, count = records[j]
+        grown.extend(idx, t, grown.hold(*sm._raw(records[j - 1][0], idx)), count, positions[j - 1])
+    assert whole.n_keyframes == grown.n_keyframes == len(records)
+    assert whole.counts == grown.counts and whole.pulses == grown.pulses
+    np.testing.assert_allclose(np.array(whole.R_chain0), np.array(grown.R_chain0), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(np.array(whole.initial.R_nb), np.array(grown.initial.R_nb), rtol=0, atol=1e-13)
+    for a, b in zip(whole.pre, grown.pre):
+        assert a.dt_s == pytest.approx(b.dt_s, abs=1e-14)
+        for name in ("A", "B", "c", "c_H_ba", "lever_term", "dR_end"):
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-13, err_msg=name)
+    for a, b in zip(whole.pims, grown.pims):
+        for x, y in ((a.deltaPij(), b.deltaPij()), (a.deltaVij(), b.deltaVij()),
+                     (a.deltaRij().matrix(), b.deltaRij().matrix()), (a.biasHatVector(), b.biasHatVector())):
+            np.testing.assert_allclose(x, y, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(a.preintMeasCov(), b.preintMeasCov(), rtol=1e-12, atol=0)
+
+
 # --- the measurement-by-measurement API ----------------------------------------------------------
 def test_smoother_fed_by_hand(run):
     """Nothing before the first still period ends; then one live estimate per keyframe;
