@@ -104,6 +104,16 @@ def _moving_std(x: np.ndarray, n: int) -> np.ndarray:
     return np.sqrt(var).max(axis=1)
 
 
+def occupation_time_s(name: str, stationary_s) -> float | None:
+    """When a GNSS fix named entry or exit without a time of its own was occupied: the
+    middle of the first (entry) or last (exit) still window; None without still windows
+    or for any other name (the callers choose their fallbacks)."""
+    if not stationary_s or name not in ("entry", "exit"):
+        return None
+    a, b = stationary_s[0] if name == "entry" else stationary_s[-1]
+    return 0.5 * (a + b)
+
+
 def stationary_windows(run: Run) -> tuple[tuple[float, float], ...]:
     """Still windows: run.yaml's when given, else detected from the IMU."""
     if run.config.stationary_s is not None:

@@ -49,6 +49,7 @@ from dataclasses import asdict, dataclass, fields, is_dataclass
 
 import numpy as np
 
+from graphmap.alignment import occupation_time_s
 from graphmap.geodesy import LocalFrame, project
 from graphmap.results import TrajectoryEstimate
 from graphmap.rundata import Run
@@ -674,8 +675,8 @@ def gnss_residuals(est: TrajectoryEstimate, run: Run) -> tuple[GnssResidual, ...
     for fix in run.gnss:
         if fix.t_s is not None:
             t = float(fix.t_s)
-        elif fix.name in ("entry", "exit") and still:
-            t = 0.5 * sum(still[0] if fix.name == "entry" else still[-1])
+        elif occupation_time_s(fix.name, still) is not None:
+            t = occupation_time_s(fix.name, still)
         elif fix.name in ("entry", "exit"):
             t = float(est.t_s[0] if fix.name == "entry" else est.t_s[-1])
         else:

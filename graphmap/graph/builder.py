@@ -24,6 +24,7 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import B, C, Q, V, X
 
+from graphmap.alignment import occupation_time_s
 from graphmap.factors import control_point as cp_factors
 from graphmap.factors import gnss as gnss_factors
 from graphmap.factors import odometer as odo
@@ -297,13 +298,13 @@ class GraphBuilder:
                 k = int(np.clip(np.searchsorted(self.t_kf_s, t_s, side="right") - 1, 0, self.n_keyframes - 1))
                 return GnssPrior(name, k, np.asarray(p_n_m, float), np.asarray(sigma_enu_m, float), float(t_s))
         else:
-            w = self.stationary_s
-            if name == "entry":
-                k = int(np.argmin(np.abs(self.t_kf_s - 0.5 * sum(w[0])))) if w else 0
-            elif name == "exit":
-                k = int(np.argmin(np.abs(self.t_kf_s - 0.5 * sum(w[-1])))) if w else self.n_keyframes - 1
-            else:
+            if name not in ("entry", "exit"):
                 raise ValueError(f"GNSS fix {name!r} has no time")
+            t_occ = occupation_time_s(name, self.stationary_s)
+            if t_occ is not None:
+                k = int(np.argmin(np.abs(self.t_kf_s - t_occ)))
+            else:
+                k = 0 if name == "entry" else self.n_keyframes - 1
         return GnssPrior(name, k, np.asarray(p_n_m, float), np.asarray(sigma_enu_m, float))
 
     def _imu_params(self):

@@ -186,6 +186,7 @@ class PipeFactors:
     joints: tuple[JointUse, ...]
     control_points: tuple[tuple[str, float, float], ...]  # (name, chainage, time)
     notes: tuple[str, ...]
+    joint_events: tuple | None = None  # (checkpoints, "shocks" or "bends") the joints were taken from
 
 
 def section_keyframes(section: StraightSection, s_kf_m: np.ndarray) -> SectionUse | None:
@@ -207,9 +208,11 @@ def section_keyframes(section: StraightSection, s_kf_m: np.ndarray) -> SectionUs
 
 
 def pipe_factors(builder, values: gtsam.Values, options, cal_key: int,
-                 track: PassTrack | None = None, detection: SectionDetection | None = None) -> PipeFactors:
+                 track: PassTrack | None = None, detection: SectionDetection | None = None,
+                 events: tuple | None = None) -> PipeFactors:
     """The pipe factors of one pass from a solution of its graph (see the module doc).
-    ``detection``: use these sections and bends instead of detecting them (tests)."""
+    ``detection``: use these sections and bends instead of detecting them (tests);
+    ``events``: these joint checkpoints (``joint_events``' result, e.g. another stage's)."""
     o = options
     Xk, Vk, _ = keys_of(builder)
     tr = track or pass_track(builder, values, cal_key)
@@ -247,7 +250,8 @@ def pipe_factors(builder, values: gtsam.Values, options, cal_key: int,
                          f"(too short or turning)")
     pipe_len = builder.run.config.pipe_section_m
     if o.joints and detection is not None and pipe_len:
-        cps, source = joint_events(builder, tr, detection, pipe_len, o)
+        events = events or joint_events(builder, tr, detection, pipe_len, o)
+        cps, source = events
         noise = block_robust(o.joint_kernel, o.joint_kernel_threshold,
                              gtsam.noiseModel.Isotropic.Sigma(1, o.joint_sigma_m))
         for cp in cps:
@@ -289,7 +293,7 @@ def pipe_factors(builder, values: gtsam.Values, options, cal_key: int,
         if cps_used:
             notes.append("control points by chainage: " + ", ".join(f"{n} ({s:g} m, t {t:.1f} s)"
                                                                     for n, s, t in cps_used))
-    return PipeFactors(g, detection, tuple(sections), tuple(joints), tuple(cps_used), tuple(notes))
+    return PipeFactors(g, detection, tuple(sections), tuple(joints), tuple(cps_used), tuple(notes), events)
 
 
 def chainage_points(builder) -> list[tuple[str, float, np.ndarray, np.ndarray]]:
@@ -335,7 +339,8 @@ def staged_pipe_factors(builder, values: gtsam.Values, options, cal_key: int,
     w = dict(kernel=o.warm_start_kernel, threshold=o.warm_start_kernel_threshold)
     warm = o.with_(straight_kernel=w["kernel"], straight_kernel_threshold=w["threshold"],
                    joint_kernel=w["kernel"], joint_kernel_threshold=w["threshold"])
-    return [pipe_factors(builder, values, warm, cal_key, track=track, detection=pf.detection), pf]
+    return [pipe_factors(builder, values, warm, cal_key, track=track, detection=pf.detection,
+                         events=pf.joint_events), pf]
 
 
 def refine(builder, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, options, cal_key: int,

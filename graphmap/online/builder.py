@@ -348,17 +348,6 @@ class StreamingBuilder(GraphBuilder):
         return self.n_keyframes - 1
 
     # --- GNSS -------------------------------------------------------------------------------
-    def fix_keyframe_time(self, name: str, t_s: float | None) -> float:
-        """The time whose nearest keyframe gets fix ``name`` (as GraphBuilder._assign_fix)."""
-        if t_s is not None:
-            return float(t_s)
-        w = self.stationary_s
-        if name == "entry":
-            return 0.5 * sum(w[0]) if w else self.t0_s
-        if name == "exit":
-            return 0.5 * sum(w[-1]) if w else float("inf")
-        raise ValueError(f"GNSS fix {name!r} has no time")
-
     # --- values -------------------------------------------------------------------------------
     def predicted_values(self, k: int, estimate: gtsam.Values, cov_v_n: np.ndarray | None = None,
                          gate_sigma: float = 5.0, gate_speed_sigma_m_per_s: float = 0.05,

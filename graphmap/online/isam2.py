@@ -38,7 +38,7 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import B, C, Q, V, X
 
-from graphmap.alignment import HEADING_SIGMA_RAD, LEVEL_SIGMA_FLOOR_RAD, Alignment, level
+from graphmap.alignment import HEADING_SIGMA_RAD, LEVEL_SIGMA_FLOOR_RAD, Alignment, level, occupation_time_s
 from graphmap.config import RunConfig
 from graphmap.factors import control_point as cp_factors
 from graphmap.factors import gnss as gnss_factors
@@ -228,10 +228,10 @@ class OnlineSmoother:
         p = self.frame.geodetic_to_enu(fix.lat_deg, fix.lon_deg, fix.h_m)
         if fix.t_s is not None:
             t_target = float(fix.t_s)
-        elif fix.name == "entry":
-            t_target = 0.5 * sum(self.stationary_s[0])
+        elif fix.name == "exit" and len(self.stationary_s) < 2:
+            t_target = float("inf")  # the last still window, where the exit was occupied, is still to come
         else:
-            t_target = 0.5 * sum(self.stationary_s[-1]) if len(self.stationary_s) > 1 else float("inf")
+            t_target = occupation_time_s(fix.name, self.stationary_s)
         self._fix_objects[fix.name] = fix
         self._fixes[fix.name] = (t_target, np.asarray(p, float), np.asarray(fix.sigma_enu_m, float))
         self._pending.append(fix.name)
