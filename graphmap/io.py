@@ -541,7 +541,7 @@ def _read_numeric_csv(path: Path, required: Sequence[str], optional: Sequence[st
             i = int(np.flatnonzero(~finite)[0])
             if df.iloc[i].isna().all():
                 raise InputError(path, i + 2, "empty line (blank lines are not allowed)")
-            what = "empty or NaN" if np.isnan(values[i]) else f"not finite ({values[i]!r})"
+            what = "empty or NaN" if np.isnan(values[i]) else f"not finite ({float(values[i])!r})"
             raise InputError(path, i + 2, f"column {c!r}: value is {what}")
         out[c] = values
     return out
@@ -553,24 +553,24 @@ def _require_strictly_increasing(path: Path, values: np.ndarray, column: str) ->
         i = int(bad[0]) + 1  # index of the offending row
         word = "repeats" if values[i] == values[i - 1] else "goes backwards"
         raise InputError(path, i + 2, f"column {column!r} must be strictly increasing: "
-                                      f"{values[i]!r} {word} after {values[i - 1]!r}")
+                                      f"{float(values[i])!r} {word} after {float(values[i - 1])!r}")
 
 
 def _require_range(path: Path, values: np.ndarray, column: str, lo: float, hi: float) -> None:
     bad = np.flatnonzero((values < lo) | (values > hi))
     if bad.size:
         i = int(bad[0])
-        raise InputError(path, i + 2, f"column {column!r}: {values[i]!r} is outside [{lo}, {hi}]")
+        raise InputError(path, i + 2, f"column {column!r}: {float(values[i])!r} is outside [{lo}, {hi}]")
 
 
 def _require_counts(path: Path, values: np.ndarray, column: str) -> np.ndarray:
     bad = np.flatnonzero(values != np.round(values))
     if bad.size:
         i = int(bad[0])
-        raise InputError(path, i + 2, f"column {column!r}: pulse count {values[i]!r} is not an integer")
+        raise InputError(path, i + 2, f"column {column!r}: pulse count {float(values[i])!r} is not an integer")
     if np.abs(values).max(initial=0.0) > 2.0**53:
         i = int(np.flatnonzero(np.abs(values) > 2.0**53)[0])
-        raise InputError(path, i + 2, f"column {column!r}: pulse count {values[i]!r} is too large")
+        raise InputError(path, i + 2, f"column {column!r}: pulse count {float(values[i])!r} is too large")
     back = np.flatnonzero(np.diff(values) < 0)
     if back.size:
         i = int(back[0]) + 1
@@ -860,40 +860,104 @@ def _refuse_existing(path: Path) -> None:
                           f"or choose another directory")
 
 
+# Staging directories of the atomic_directory blocks now open. A write into one of them
+# (``write_method_outputs(tmp, ...)`` inside ``with atomic_directory(out) as tmp``) is
+# already atomic: it goes straight in, without a second staging directory of its own.
+_STAGING: set[Path] = set()
+
+
+def _inside_staging(path: Path) -> bool:
+    return any(path == s or s in path.parents for s in _STAGING)
+
+
+def _refuse_unsafe(path: Path) -> None:
+    """A directory that cannot be renamed aside without harm: the current directory,
+    one of its ancestors, or a filesystem root (the command line refuses more, see
+    graphmap.outdir)."""
+    cwd = Path(os.getcwd())
+    if path.parent == path or path == cwd or path in cwd.parents:
+        raise FileExistsError(f"{path}: refusing to replace the current directory, one holding it, "
+                              "or a filesystem root; choose a new directory")
+
+
 @contextlib.contextmanager
-def atomic_directory(path: str | Path, overwrite: bool = True) -> Iterator[Path]:
-    """Yield a fresh temporary directory beside ``path``; when the with-block ends
-    without an exception, rename it to ``path`` (replacing an existing directory if
-    ``overwrite``, else FileExistsError). On an exception the temporary directory is
-    removed and ``path`` is left as it was."""
-    path = Path(path)
+def _signals_held() -> Iterator[None]:
+    """Hold SIGINT, SIGTERM and SIGHUP back during the block (they are delivered when it
+    ends), so that the renames putting a finished directory in place are not torn apart."""
+    import signal
+
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    held = {getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n)}
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+@contextlib.contextmanager
+def atomic_directory(path: str | Path, overwrite: bool = True,
+                     before_replace=None) -> Iterator[Path]:
+    """Yield a fresh temporary directory beside ``path`` (``.NAME.tmp-XXXX``); when the
+    with-block ends without an exception, rename it to ``path`` (replacing an existing
+    directory if ``overwrite``, else FileExistsError). On an exception (including the
+    KeyboardInterrupt or ``graphmap.cli.Interrupted`` of a signal) the temporary
+    directory is removed and ``path`` is left as it was.
+
+    ``before_replace(path)``, if given, is called just before the rename (after the
+    block): it may raise to keep ``path`` as it is (the command line re-checks its
+    output rule there, ``graphmap.outdir``). The renames run with SIGINT/SIGTERM/SIGHUP
+    held back. The current directory, its ancestors and filesystem roots are never
+    replaced. A ``path`` inside the temporary directory of an enclosing
+    ``atomic_directory`` (absent, or an empty directory) is written in place: the
+    enclosing block makes it atomic."""
+    path = Path(os.path.abspath(path))
+    _refuse_unsafe(path)
+    if _inside_staging(path) and (not os.path.lexists(path) or (path.is_dir() and not any(path.iterdir()))):
+        created = not os.path.lexists(path)
+        path.mkdir(parents=True, exist_ok=True)
+        try:
+            yield path
+        except BaseException:
+            if created:
+                shutil.rmtree(path, ignore_errors=True)
+            else:  # the enclosing staging directory, emptied again
+                for p in path.iterdir():
+                    shutil.rmtree(p, ignore_errors=True) if p.is_dir() and not p.is_symlink() else p.unlink()
+            raise
+        return
     if os.path.lexists(path) and not overwrite:
         _refuse_existing(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
-    tmp.chmod(0o755)  # mkdtemp makes it private; the result is an ordinary directory
     try:
-        yield tmp
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    try:
-        if os.path.lexists(path):
-            if not overwrite:
-                _refuse_existing(path)
-            if not path.is_dir() or path.is_symlink():
-                raise FileExistsError(f"{path} exists and is not a directory; not replacing it")
-            old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=path.parent))
-            os.rename(path, old / "d")  # move aside (same filesystem, atomic)
-            try:
-                os.rename(tmp, path)
-            except BaseException:
-                os.rename(old / "d", path)  # put the old one back
+        tmp.chmod(0o755)  # mkdtemp makes it private; the result is an ordinary directory
+        _STAGING.add(tmp)
+        try:
+            yield tmp
+        finally:
+            _STAGING.discard(tmp)
+        with _signals_held():
+            if before_replace is not None:
+                before_replace(path)
+            if os.path.lexists(path):
+                if not overwrite:
+                    _refuse_existing(path)
+                if not path.is_dir() or path.is_symlink():
+                    raise FileExistsError(f"{path} exists and is not a directory; not replacing it")
+                old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=path.parent))
+                os.rename(path, old / "d")  # move aside (same filesystem, atomic)
+                try:
+                    os.rename(tmp, path)
+                except BaseException:
+                    os.rename(old / "d", path)  # put the old one back
+                    shutil.rmtree(old, ignore_errors=True)
+                    raise
                 shutil.rmtree(old, ignore_errors=True)
-                raise
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.rename(tmp, path)
+            else:
+                os.rename(tmp, path)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
