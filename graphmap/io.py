@@ -736,8 +736,11 @@ def load_run(directory: str | Path) -> Run:
             if (d / TRUTH_TRAJECTORY_CSV).exists() else None)
     sim_truth = (parse_sim_truth(_read_text(d / SIM_TRUTH_YAML), d / SIM_TRUTH_YAML)
                  if (d / SIM_TRUTH_YAML).exists() else None)
-    return Run(config=config, imu=imu, odometer=odometer, gnss=gnss, markers=markers, truth=truth,
-               truth_trajectory=traj, sim_truth=sim_truth, directory=d)
+    run = Run(config=config, imu=imu, odometer=odometer, gnss=gnss, markers=markers, truth=truth,
+              truth_trajectory=traj, sim_truth=sim_truth, directory=d)
+    # physical plausibility (errors raise; warnings and IMU spike repairs land on run.findings)
+    from graphmap.plausibility import check_run
+    return check_run(run)[0]
 
 
 # =================================================================================

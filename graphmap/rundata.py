@@ -99,6 +99,7 @@ class Run:
     truth_trajectory: TruthTrajectory | None = None
     sim_truth: SimulationTruth | None = None
     directory: Path | None = None  # where it was loaded from, if anywhere
+    findings: tuple = ()  # plausibility warnings at load (graphmap.plausibility.Finding)
 
     def fix(self, name: str) -> GnssFix:
         for f in self.gnss:

@@ -696,7 +696,11 @@ def test_loading_15000_imu_rows_is_fast(tmp_path):
     n = 15000
     rng = np.random.default_rng(3)
     run = make_run(full=False)
-    run = replace(run, imu=ImuData(np.arange(n) * 0.01, rng.normal(size=(n, 3)), rng.normal(size=(n, 3))))
+    t = np.arange(n) * 0.01
+    # physically plausible, as load_run's checks (graphmap.plausibility) want: gravity in f, an
+    # odometer covering the IMU at ~0.2 m/s (longer than the 25 m entry-exit chord)
+    run = replace(run, imu=ImuData(t, rng.normal(size=(n, 3)), rng.normal(size=(n, 3)) + [0.0, 0.0, -9.8]),
+                  odometer=OdometerData(t, np.arange(n) // 20))
     d = io.write_run(run, tmp_path / "big")
     io.load_run(d)  # warm up
     t0 = time.perf_counter()
