@@ -288,7 +288,7 @@ class _Checker:
             expected = f"expected {_fmt(lo)}-{_fmt(hi)} s for a {_fmt(1 / hi)}-{_fmt(1 / lo)} Hz IMU"
             guess = None
             for unit, scale in (("milliseconds", 1e3), ("microseconds", 1e6), ("nanoseconds", 1e9)):
-                if lo <= med / scale <= hi:
+                if 0.001 <= med / scale <= 0.1:  # a 10-1000 Hz IMU in that unit
                     guess = unit
                     break
             if guess:
@@ -403,6 +403,10 @@ class _Checker:
         n = a.shape[0]
         out = a.copy()
         o = self.o
+
+        def deg(x: float) -> str:
+            return f" ({_fmt(x * RAD_TO_DEG)} deg/s)" if unit == "rad/s" else ""
+
         for j in range(3):
             idx = np.flatnonzero(bad[:, j])
             if idx.size == 0:
@@ -414,13 +418,11 @@ class _Checker:
             for r in runs:
                 i0, i1 = int(r[0]), int(r[-1])
                 v = a[i0, j]
-                what = f"{cols[j]} = {_fmt(v)} {unit}"
-                if unit == "rad/s":
-                    what += f" ({_fmt(v * RAD_TO_DEG)} deg/s)"
-                lim = f"{_fmt(limit)} {unit}" + (f" ({_fmt(limit * RAD_TO_DEG)} deg/s)" if unit == "rad/s" else "")
-                why = ("beyond the " + lim + (", more than a pulled probe or a vehicle turns and beyond a MEMS "
-                                              "gyro's +-2000 deg/s range" if unit == "rad/s"
-                                              else " (16 g) range of a MEMS accelerometer"))
+                what = f"{cols[j]} = {_fmt(v)} {unit}{deg(v)}"
+                lim = f"{_fmt(limit)} {unit}{deg(limit)}"
+                why = (f"beyond the {lim} limit" + (" (more than a pulled probe or a vehicle turns, and beyond a "
+                                                    "MEMS gyro's +-2000 deg/s range)" if unit == "rad/s"
+                                                    else " (16 g, the largest range of a MEMS accelerometer)"))
                 if len(r) > o.spike_max_samples:
                     hint = ""
                     if unit == "rad/s" and np.max(np.abs(a[r, j])) / RAD_TO_DEG <= limit:
@@ -451,7 +453,8 @@ class _Checker:
                                          f"(this one: {cols[j]} = {_fmt(a[i, j])} {unit}); isolated spikes are "
                                          "repaired, this many mean a broken log or wrong units")
                     self.warn(self.imu_path, _line(i),
-                              f"{cols[j]} = {_fmt(a[i, j])} {unit} is an isolated spike {why} (neighbours: "
+                              f"{cols[j]} = {_fmt(a[i, j])} {unit}{deg(a[i, j])} is an isolated spike {why} "
+                              f"(neighbours: "
                               f"median {_fmt(med)}, robust sigma {_fmt(sigma)}); replaced by {_fmt(nv)}, "
                               "interpolated from its neighbours", "imu-spike-repaired")
         return out
