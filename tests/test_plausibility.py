@@ -326,11 +326,12 @@ def test_clock_jump_is_an_error(run_dir, name):
     assert "clock jump?" in str(err)
 
 
-def test_backward_time_is_an_error_of_the_reader(run_dir):
+@pytest.mark.parametrize("value,word", [("49.5", "goes backwards"), ("49.99", "repeats")])
+def test_backward_and_repeated_times_are_errors_of_the_reader(run_dir, value, word):
     line = imu_line_at(50.0)
-    set_cell(run_dir, "imu.csv", line, "t", "49.5")
+    set_cell(run_dir, "imu.csv", line, "t", value)
     err = load_error(run_dir)
-    assert f"imu.csv:{line}: column 't' must be strictly increasing: 49.5 goes backwards" in str(err)
+    assert f"imu.csv:{line}: column 't' must be strictly increasing: {value} {word}" in str(err)
 
 
 @HYPOTHESIS
