@@ -9,17 +9,28 @@ calling process. Where worker processes cannot be forked (platforms without
 ``fork``, or ``workers=0``) the figures are drawn in the calling process.
 
 Workers are plain ``multiprocessing`` processes fed over pipes (no threads in the
-parent, so forking after gtsam is loaded is safe); they exit on ``close()`` or with
-the parent. Each job is split with a twin the worker forks for it, so that the
-figures are drawn on two cores once the estimate no longer needs one.
+parent, so forking after gtsam is loaded is safe). Each job is split with a twin the
+worker forks for it, so that the figures are drawn on two cores once the estimate no
+longer needs one.
+
+No worker outlives the caller. Each worker leads its own process group (its twin is
+in it), ignores SIGINT (a Ctrl-C reaches the caller, which stops the workers) and
+has the default SIGTERM/SIGHUP (not the caller's handlers it was forked with). The
+context manager ends them: on a normal exit by asking them to stop; on an exception
+(an error, or the ``graphmap.cli.Interrupted`` of a signal) by SIGKILL to each
+worker's group, worker and twin at once. A worker also stops when the caller dies
+without cleaning up (SIGKILL): it holds no copy of the caller's pipe ends, so it reads
+end-of-file, and a reply it cannot send ends it quietly.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing as mp
 import os
 import pickle
+import signal
 import traceback
 from typing import Callable
 
@@ -77,21 +88,44 @@ def _render_split(stems, args) -> list:
     return reply
 
 
-def _worker(conn, split: bool) -> None:
+def _worker(conn, split: bool, inherited=()) -> None:
     """Worker loop: import matplotlib (while the parent estimates), then render jobs
-    (stems, args) into one reply [(stem, png or None, traceback or None), ...]."""
+    (stems, args) into one reply [(stem, png or None, traceback or None), ...].
+    ``inherited``: the parent's pipe ends forked into this process, closed here so that
+    the parent's death is an end-of-file."""
+    with contextlib.suppress(OSError):
+        os.setpgid(0, 0)  # its own group (the parent does it too: no race), see the module docstring
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for name in ("SIGTERM", "SIGHUP"):
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), signal.SIG_DFL)
+    for c in inherited:
+        c.close()
     from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401  (the import is the point)
     from matplotlib.figure import Figure  # noqa: F401
 
     while True:
         try:
             job = conn.recv()
-        except EOFError:
+        except (EOFError, OSError):
             return
         if job is None:
             return
         stems, args = job
-        conn.send(_render_split(stems, args) if split and len(stems) > 1 else _render(stems, args))
+        reply = _render_split(stems, args) if split and len(stems) > 1 else _render(stems, args)
+        try:
+            conn.send(reply)
+        except OSError:  # the parent is gone
+            return
+
+
+def _kill_group(proc) -> None:
+    """SIGKILL to the worker's process group (the worker and its twin), else to the worker."""
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except OSError:
+        with contextlib.suppress(OSError):
+            proc.kill()
 
 
 class FigureWorkers:
@@ -111,17 +145,19 @@ class FigureWorkers:
             split = (os.cpu_count() or 1) >= 2
         for _ in range(workers):
             parent, child = ctx.Pipe()
-            proc = ctx.Process(target=_worker, args=(child, split), daemon=True)
+            proc = ctx.Process(target=_worker, args=(child, split, self._conns + [parent]), daemon=True)
+            self._procs.append(proc)  # before start: an interrupt from here on still stops it
             proc.start()
+            with contextlib.suppress(OSError):
+                os.setpgid(proc.pid, proc.pid)
             child.close()
-            self._procs.append(proc)
             self._conns.append(parent)
 
     def __enter__(self) -> FigureWorkers:
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, *exc) -> None:
+        self.close(kill=exc_type is not None)
 
     def method_pngs(self, cl, run, m, est) -> dict[str, bytes]:
         """PNG bytes of every figure of ``graphmap.plots.method_figure_stems``, by stem."""
@@ -169,16 +205,28 @@ class FigureWorkers:
         self._pending = collect
         return collect
 
-    def close(self) -> None:
+    def close(self, kill: bool = False) -> None:
+        """Stop the workers: ask them to (they finish a job first), or with ``kill``
+        SIGKILL each worker's process group at once (the caller is failing or
+        interrupted). Either way every worker is joined (reaped) before this returns."""
         self._pending = None
-        for conn in self._conns:
-            try:
-                conn.send(None)
-            except (BrokenPipeError, OSError):
-                pass
-            conn.close()
-        for proc in self._procs:
-            proc.join(timeout=5)
-            if proc.is_alive():
-                proc.terminate()
+        procs, conns = self._procs, self._conns
         self._procs, self._conns = [], []
+        if kill:
+            for proc in procs:
+                if proc.pid is not None:
+                    _kill_group(proc)
+        for conn in conns:
+            if not kill:
+                try:
+                    conn.send(None)
+                except (BrokenPipeError, OSError):
+                    pass
+            conn.close()
+        for proc in procs:
+            if proc.pid is None:  # never started
+                continue
+            proc.join(timeout=1 if kill else 5)
+            if proc.is_alive():
+                _kill_group(proc)
+                proc.join()

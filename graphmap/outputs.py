@@ -11,14 +11,16 @@ replaced as a whole):
                            WGS84) with per-vertex arrays ``chainage_m``, ``t_s``,
                            ``sigma_*_m`` in its properties, plus a Point "station" every
                            ``STATION_INTERVAL_M`` of chainage with its chainage/σ
-``centreline.kml``         KML 2.2 Placemark LineString (``lon,lat,h``), clamped to ground
+``centreline.kml``         KML 2.2 Placemark LineString (``lon,lat,h``), altitude mode absolute
+                           (EGM96 heights if PROJ has the geoid grid, else ellipsoidal, said
+                           in its description; see ``centreline_kml``)
 ``metrics.json``           ``evaluate.metrics_to_dict`` (only when the run has truth)
 ``resolved_config.yaml``   the configuration the caller resolved (passed in as a dict)
 ``plan.png`` ...           figures from ``graphmap.plots.method_figures``
 ``report.html``            ``graphmap.report.render_report``, self-contained
 =========================  ==============================================================
 
-Units: metres, seconds, degrees (lat/lon). Heights are WGS84 ellipsoidal.
+Units: metres, seconds, degrees (lat/lon). Heights are WGS84 ellipsoidal (the KML: see above).
 """
 
 from __future__ import annotations
@@ -113,15 +115,43 @@ def write_centreline_geojson(path: str | Path, cl: Centreline, run_name: str = "
 
 
 # --- KML -----------------------------------------------------------------------------
+def _orthometric_heights(cl: Centreline) -> np.ndarray | None:
+    """EGM96 heights of the centreline (WGS84 ellipsoidal minus the geoid), when PROJ has
+    the EGM96 grid (``us_nga_egm96_15.tif``) installed; None otherwise (no download)."""
+    import warnings
+
+    from pyproj.transformer import TransformerGroup
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "best transformation is not available": handled below
+        group = TransformerGroup("EPSG:4979", "EPSG:4326+5773", always_xy=True)
+    if not group.best_available or not group.transformers:
+        return None
+    _, _, h = group.transformers[0].transform(cl.lon_deg, cl.lat_deg, cl.h_m)
+    h = np.asarray(h, float)
+    return h if np.isfinite(h).all() else None
+
+
 def centreline_kml(cl: Centreline, run_name: str = "") -> str:
-    """KML 2.2 document with the centreline as a LineString (lon,lat,h). Heights are
-    ellipsoidal, not KML's mean-sea-level altitudes, so the line is clamped to the
-    ground (a buried pipe drawn on the map)."""
+    """KML 2.2 document with the centreline as a LineString (lon,lat,h) at
+    ``altitudeMode absolute``: the line is drawn at its true depth, not on the ground.
+    KML's absolute altitudes are above mean sea level, so the heights written are EGM96
+    orthometric heights when PROJ has the EGM96 geoid grid; without it they stay WGS84
+    ellipsoidal (tens of metres off mean sea level in most places) and the document's
+    description says so. centreline.csv and the GeoJSON always hold ellipsoidal heights."""
+    h_msl = _orthometric_heights(cl)
+    heights = cl.h_m if h_msl is None else h_msl
+    height_note = ("heights are EGM96 orthometric (above mean sea level, as KML's absolute altitude mode "
+                   "expects); centreline.csv holds the WGS84 ellipsoidal ones" if h_msl is not None else
+                   "heights are WGS84 ellipsoidal, NOT above mean sea level as KML's absolute altitude mode "
+                   "expects (no geoid grid was available): the line is drawn higher or lower than its true "
+                   "depth by the local geoid undulation")
     ET.register_namespace("", KML_NS)
     q = lambda tag: f"{{{KML_NS}}}{tag}"  # noqa: E731
     kml = ET.Element(q("kml"))
     doc = ET.SubElement(kml, q("Document"))
     ET.SubElement(doc, q("name")).text = f"{run_name} — {cl.method}".strip(" —")
+    ET.SubElement(doc, q("description")).text = f"Pipe centreline; {height_note}."
     style = ET.SubElement(doc, q("Style"), id="centreline")
     ls = ET.SubElement(style, q("LineStyle"))
     ET.SubElement(ls, q("color")).text = "ff0000ff"  # aabbggrr: red
@@ -129,19 +159,18 @@ def centreline_kml(cl: Centreline, run_name: str = "") -> str:
     pm = ET.SubElement(doc, q("Placemark"))
     ET.SubElement(pm, q("name")).text = f"centreline ({cl.method})"
     ET.SubElement(pm, q("description")).text = (
-        f"Estimated pipe centreline, {cl.length_m:.2f} m of chainage; heights are WGS84 "
-        f"ellipsoidal (see centreline.csv).")
+        f"Estimated pipe centreline, {cl.length_m:.2f} m of chainage; {height_note}.")
     ET.SubElement(pm, q("styleUrl")).text = "#centreline"
     line = ET.SubElement(pm, q("LineString"))
-    ET.SubElement(line, q("tessellate")).text = "1"
-    ET.SubElement(line, q("altitudeMode")).text = "clampToGround"
+    ET.SubElement(line, q("altitudeMode")).text = "absolute"
     ET.SubElement(line, q("coordinates")).text = " ".join(
-        f"{lo:.10f},{la:.10f},{h:.4f}" for lo, la, h in zip(cl.lon_deg, cl.lat_deg, cl.h_m))
+        f"{lo:.10f},{la:.10f},{h:.4f}" for lo, la, h in zip(cl.lon_deg, cl.lat_deg, heights))
     for label, i in (("start", 0), ("end", len(cl.t_s) - 1)):
         p = ET.SubElement(doc, q("Placemark"))
         ET.SubElement(p, q("name")).text = f"{label} (chainage {cl.chainage_m[i]:.2f} m)"
         pt = ET.SubElement(p, q("Point"))
-        ET.SubElement(pt, q("coordinates")).text = f"{cl.lon_deg[i]:.10f},{cl.lat_deg[i]:.10f},{cl.h_m[i]:.4f}"
+        ET.SubElement(pt, q("altitudeMode")).text = "absolute"
+        ET.SubElement(pt, q("coordinates")).text = f"{cl.lon_deg[i]:.10f},{cl.lat_deg[i]:.10f},{heights[i]:.4f}"
     ET.indent(kml)
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(kml, encoding="unicode") + "\n"
 

@@ -1,6 +1,12 @@
 """The library API behind the command line: simulate, estimate, compare, demo.
 Scripts call these too; the CLI only parses arguments and reports.
 
+Every function here that writes takes an optional ``guard``
+(``graphmap.outdir.OutputGuard``): the command line's rule for ``--out``, checked
+before any work and again just before the finished directory replaces an existing
+one. Without one the output directory is replaced as a whole (scripts regenerating
+their own outputs). Every output directory gets a manifest (``graphmap.outdir``).
+
 Estimator options come from an optional YAML file (``--config``; commented
 example: configs/estimators.yaml) with one section per estimator family:
 ``fg`` (graphmap.graph.GraphOptions; fg-batch and fg-isam2), ``online``
@@ -11,6 +17,8 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,7 +30,8 @@ from graphmap.evaluate import comparison_table, metrics
 from graphmap.figure_workers import DEFAULT_WORKERS, FigureWorkers
 from graphmap.graph.options import GraphOptions
 from graphmap.online.options import OnlineOptions
-from graphmap.io import atomic_directory, atomic_write_text, load_run, write_run
+from graphmap.io import atomic_write_text, load_run, write_run
+from graphmap.outdir import MANIFEST, OutputGuard, output_directory, read_manifest, write_manifest
 from graphmap.outputs import write_method_outputs
 from graphmap.results import TrajectoryEstimate
 from graphmap.rundata import Run
@@ -103,7 +112,8 @@ def _resolved(run: Run, method: str, config: EstimatorConfig) -> dict:
 
 
 def run_method(run_dir: str | Path | list, out_dir: str | Path, method: str = DEFAULT_METHOD,
-               config_path: str | Path | None = None, figure_workers: int = DEFAULT_WORKERS) -> TrajectoryEstimate:
+               config_path: str | Path | None = None, figure_workers: int = DEFAULT_WORKERS, *,
+               guard: OutputGuard | None = None) -> TrajectoryEstimate:
     """graphmap run: load, estimate, write every deliverable to out_dir (atomically).
 
     Two run directories (an A -> B pass and the B -> A pass back) are solved in one
@@ -115,6 +125,10 @@ def run_method(run_dir: str | Path | list, out_dir: str | Path, method: str = DE
         raise ValueError("give one run directory, or two (both passes of a two-way survey)")
     if len(run_dirs) == 2 and method != "fg-batch":
         raise ValueError(f"two passes are fused by fg-batch only, not {method!r}")
+    if len(run_dirs) == 2 and Path(run_dirs[0]).resolve() == Path(run_dirs[1]).resolve():
+        raise ValueError(f"{run_dirs[0]} and {run_dirs[1]} are the same pass; give the A->B pass and the B->A pass")
+    if guard is not None:
+        guard.check(out_dir)
     config = load_estimator_config(config_path)
     runs = [load_run(d) for d in run_dirs]
     with FigureWorkers(figure_workers) as workers:  # they import matplotlib while the estimate runs
@@ -124,8 +138,9 @@ def run_method(run_dir: str | Path | list, out_dir: str | Path, method: str = DE
             est = estimate_two_way(runs[0], runs[1], config.fg)
         else:
             est = estimate(runs[0], method, config)
-        write_method_outputs(out_dir, runs[0], est, _resolved(runs[0], est.method, config),
-                             figure_workers=workers)
+        with output_directory(out_dir, "run", guard) as tmp:
+            write_method_outputs(tmp, runs[0], est, _resolved(runs[0], est.method, config),
+                                 figure_workers=workers)
     return est
 
 
@@ -138,11 +153,13 @@ class Comparison:
 
 def compare(run_dir: str | Path, out_dir: str | Path, methods: tuple[str, ...] = METHODS,
             config_path: str | Path | None = None, progress=None,
-            figure_workers: int = DEFAULT_WORKERS) -> Comparison:
+            figure_workers: int = DEFAULT_WORKERS, *, guard: OutputGuard | None = None) -> Comparison:
     """graphmap compare: every method on one run; comparison.md/.csv and figures at the
     top of out_dir, each method's deliverables in out_dir/<method>/."""
     from graphmap.plots import comparison_figures  # matplotlib only here
 
+    if guard is not None:
+        guard.check(out_dir)
     config = load_estimator_config(config_path)
     run = load_run(run_dir)
     with FigureWorkers(figure_workers) as workers:  # they import matplotlib while the estimates run
@@ -153,7 +170,7 @@ def compare(run_dir: str | Path, out_dir: str | Path, methods: tuple[str, ...] =
             estimates.append(estimate(run, method, config))
         rows = [(e.method, metrics(e, run)) for e in estimates]
         md, csv = comparison_table(rows)
-        with atomic_directory(out_dir) as tmp:
+        with output_directory(out_dir, "compare", guard) as tmp:
             for e in estimates:
                 write_method_outputs(tmp / e.method, run, e, _resolved(run, e.method, config),
                                      figure_workers=workers)
@@ -164,16 +181,19 @@ def compare(run_dir: str | Path, out_dir: str | Path, methods: tuple[str, ...] =
 
 
 def online_replay(run_dir: str | Path, out_dir: str | Path, config_path: str | Path | None = None,
-                  realtime: bool = False, progress=None, figure_workers: int = DEFAULT_WORKERS) -> TrajectoryEstimate:
+                  realtime: bool = False, progress=None, figure_workers: int = DEFAULT_WORKERS, *,
+                  guard: OutputGuard | None = None) -> TrajectoryEstimate:
     """graphmap online: replay the run as a live stream through iSAM2; OUT_DIR gets
     online.csv (every incremental estimate and its latency) beside the final
     estimate's deliverables. ``progress(live)`` is called after every update."""
     from graphmap import online
 
+    if guard is not None:
+        guard.check(out_dir)
     config = load_estimator_config(config_path)
     run = load_run(run_dir)
     res = online.live_replay(run, config.online, config.fg, realtime=realtime, progress=progress)
-    with atomic_directory(out_dir) as tmp, FigureWorkers(figure_workers) as workers:
+    with FigureWorkers(figure_workers) as workers, output_directory(out_dir, "online", guard) as tmp:
         write_method_outputs(tmp, run, res.estimate, _resolved(run, res.estimate.method, config),
                              figure_workers=workers)
         atomic_write_text(tmp / online.ONLINE_CSV, res.csv_text)
@@ -181,26 +201,50 @@ def online_replay(run_dir: str | Path, out_dir: str | Path, config_path: str | P
 
 
 def simulate_to_dir(config_path: str | Path, out_dir: str | Path, seed: int = 0, ideal: bool = False,
-                    overwrite: bool = False) -> list[Path]:
+                    overwrite: bool = False, *, guard: OutputGuard | None = None) -> list[Path]:
     """graphmap simulate: one run directory per pass. With a return pass, out_dir holds
-    the A->B run and a sibling ``<out_dir>-return`` the B->A run."""
-    result = simulate(load_sim_config(config_path), seed=seed, ideal=ideal)
+    the A->B run and a sibling ``<out_dir>-return`` the B->A run. An existing directory
+    is refused (FileExistsError) unless ``overwrite``, or as ``guard`` decides."""
+    cfg = load_sim_config(config_path)
     out = Path(out_dir)
-    paths = [write_run(result.forward, out, overwrite=overwrite)]
-    if result.backward is not None:
-        paths.append(write_run(result.backward, out.with_name(out.name + "-return"), overwrite=overwrite))
-    return paths
+    targets = [out] + ([out.with_name(out.name + "-return")] if cfg.return_pass else [])
+    for t in targets:
+        if guard is not None:
+            guard.check(t)
+        elif os.path.lexists(t) and not overwrite:
+            raise FileExistsError(f"{t} already exists; remove it, or overwrite it (overwrite=True, --overwrite "
+                                  "on the command line) or choose another directory")
+    result = simulate(cfg, seed=seed, ideal=ideal)
+    passes = [result.forward] + ([result.backward] if result.backward is not None else [])
+    for run, t in zip(passes, targets):
+        with output_directory(t, "simulate", guard) as tmp:
+            write_run(run, tmp)
+    return targets[:len(passes)]
 
 
-def demo(out_dir: str | Path = "graphmap-demo", progress=print) -> Comparison:
+def demo(out_dir: str | Path = "graphmap-demo", progress=print, *, guard: OutputGuard | None = None) -> Comparison:
     """graphmap demo: simulate the reference pipe (seed 1), estimate it with every
-    method, write results and figures to out_dir."""
+    method, write results and figures to out_dir (out_dir/run, out_dir/results).
+
+    out_dir gets a manifest (command ``demo``) when it is created, and the parts their
+    own as each is written, so an interrupted demo can be run again over what it left.
+    With ``guard``, an existing out_dir that is not a demo's (the guard found nothing in
+    it that graphmap did not write, and --overwrite) is removed first."""
     out = Path(out_dir)
+    if guard is not None:
+        guard.check(out)
     t0 = time.perf_counter()
+    manifest = read_manifest(out) if out.is_dir() else None
+    if guard is not None and out.is_dir() and (manifest is None or manifest.get("command") != "demo"):
+        shutil.rmtree(out)  # the guard checked: nothing in it but graphmap's, and --overwrite
+    out.mkdir(parents=True, exist_ok=True)
+    if not (out / MANIFEST).exists():
+        write_manifest(out, "demo", [])
     progress(f"simulating the thesis W pipe (seed {DEMO_SEED}) into {out / 'run'}")
     runs = simulate_to_dir(DEMO_CONFIG, out / "run", seed=DEMO_SEED, overwrite=True)
     progress("estimating with every method")
     comp = compare(runs[0], out / "results", progress=progress)
+    write_manifest(out, "demo")
     progress(comp.table_markdown)
     progress(f"done in {time.perf_counter() - t0:.1f} s: open {out / 'results' / 'fg-batch' / 'report.html'}")
     return comp

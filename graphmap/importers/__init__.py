@@ -112,15 +112,21 @@ def _csv_text(columns: dict[str, np.ndarray]) -> str:
 
 
 def import_log(input_path: str | Path, spec_path: str | Path, out_dir: str | Path,
-               overwrite: bool = False) -> ImportReport:
+               overwrite: bool = False, *, guard=None) -> ImportReport:
     """Convert a delimited text log into a run directory (see the module docstring).
 
     ``out_dir`` must not exist unless ``overwrite`` (then it is replaced as a whole,
-    including any gnss.csv: import the log first, the GNSS occupations after)."""
+    including any gnss.csv: import the log first, the GNSS occupations after).
+    ``guard``: a ``graphmap.outdir.OutputGuard`` (the command line's rule), checked
+    before the log is read and again before an existing directory is replaced."""
+    from graphmap.outdir import output_directory
+
     input_path, spec_path, out_dir = Path(input_path), Path(spec_path), Path(out_dir)
+    if guard is not None:
+        guard.check(out_dir)
     spec = load_import_spec(spec_path)
     data: LogData = read_log(input_path, spec)
-    if out_dir.exists() and not overwrite:
+    if guard is None and out_dir.exists() and not overwrite:
         raise FileExistsError(f"{out_dir} already exists; choose another output directory or overwrite")
     name = spec.name or input_path.stem
     cfg = _run_config(spec, name)
@@ -155,7 +161,7 @@ def import_log(input_path: str | Path, spec_path: str | Path, out_dir: str | Pat
     files[PROVENANCE_YAML] = ("# written by `graphmap import log`: where this run came from; "
                               "log_zero_gpst_s ties the log clock to GPS time\n"
                               + yaml.safe_dump(provenance, sort_keys=False))
-    with runio.atomic_directory(out_dir, overwrite=overwrite) as tmp:
+    with output_directory(out_dir, "import log", guard) as tmp:
         for fname, text in files.items():
             (tmp / fname).write_text(text, encoding="utf-8", newline="")
     for w in data.warnings:
@@ -252,7 +258,11 @@ def upsert_gnss_row(out_dir: str | Path, fix: GnssFix) -> Path:
     w.writerow(columns)
     for r in rows:
         w.writerow([r.get(c, "") for c in columns])
-    return runio.atomic_write_text(path, buf.getvalue())
+    from graphmap.outdir import record_written
+
+    written = runio.atomic_write_text(path, buf.getvalue())
+    record_written(out_dir, runio.GNSS_CSV)  # graphmap's file now: `import log --overwrite` may replace it
+    return written
 
 
 def _import_occupation(report: OccupationReport, out_dir: Path, t_s: float | None) -> OccupationReport:
