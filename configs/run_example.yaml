@@ -59,6 +59,13 @@ odometer:
   # The estimators correct it and estimate a residual on top. Default 0.0.
   # (The thesis' baseline calibration read 1.013 m per true metre: k = 0.013.)
   scale_error: 0.0
+  # Optional: 1-sigma of that calibration (dimensionless), > 0. It is the prior the
+  # pass's own estimate of k starts from: state it only for a calibration made on a
+  # baseline with this wheel and tyre (e.g. 0.002 for a fresh 30 m baseline). Default:
+  # the estimators' weakly informative 0.05 (fg scale_error_sigma): a nominal
+  # metres_per_pulse, a worn tyre or a calibration from another pipe is a few per
+  # cent off, and the pass itself (entry and exit fixes) then decides k.
+  scale_error_sigma: 0.05
   # Lever arm IMU -> wheel contact point, body frame FRD [m], three numbers.
   # Default [0, 0, 0].
   lever_arm_b_m: [0.25, 0.05, 0.03]

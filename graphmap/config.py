@@ -35,6 +35,7 @@ class OdometerModel:
     velocity_noise_m_per_s: float
     scale_error: float  # k: measured distance = (1 + k) * true distance (known calibration)
     lever_arm_b_m: np.ndarray  # (3,) IMU -> wheel contact, body frame
+    scale_error_sigma: float | None = None  # 1-sigma of that calibration; None: not stated (estimators' default)
 
 
 @dataclass(frozen=True)

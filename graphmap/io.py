@@ -154,7 +154,7 @@ RUN_TOP_KEYS = ("format", "name", "imu", "odometer", "gnss", "output", "site", "
 RUN_REQUIRED_TOP_KEYS = ("format", "name", "imu", "odometer")
 IMU_KEYS = ("axes", "gyro_noise_deg_per_s_rthz", "gyro_bias_instability_deg_per_h",
             "accel_noise_m_per_s2_rthz", "accel_bias_instability_m_per_s2", "bias_correlation_time_s")
-ODOMETER_KEYS = ("metres_per_pulse", "velocity_noise_m_per_s", "scale_error", "lever_arm_b_m")
+ODOMETER_KEYS = ("metres_per_pulse", "velocity_noise_m_per_s", "scale_error", "scale_error_sigma", "lever_arm_b_m")
 ODOMETER_REQUIRED_KEYS = ("metres_per_pulse",)
 GNSS_KEYS = ("lever_arm_b_m", "pos_files")
 OUTPUT_KEYS = ("crs",)
@@ -288,7 +288,9 @@ def _parse_odometer(y: NodeReader, node: yaml.Node, owner: yaml.Node) -> Odomete
     if "scale_error" in m:
         k = y.number(m["scale_error"][1], "odometer.scale_error")
         if not k > -1.0:
-            raise y.error(m["scale_error"][1], f"odometer.scale_error must be > -1, got {k!r}")
+            raise y.error(m["scale_error"][1], f"odometer.scale_error must be > -1, got {k:g}")
+    k_sigma = (y.number(m["scale_error_sigma"][1], "odometer.scale_error_sigma", positive=True)
+               if "scale_error_sigma" in m else None)
     lever = (y.vector3(m["lever_arm_b_m"][1], "odometer.lever_arm_b_m") if "lever_arm_b_m" in m
              else np.array(DEFAULT_ODOMETER_LEVER_ARM_B_M, float))
     return OdometerModel(
@@ -296,6 +298,7 @@ def _parse_odometer(y: NodeReader, node: yaml.Node, owner: yaml.Node) -> Odomete
         velocity_noise_m_per_s=float(noise),
         scale_error=float(k),
         lever_arm_b_m=lever,
+        scale_error_sigma=None if k_sigma is None else float(k_sigma),
     )
 
 
@@ -398,6 +401,8 @@ def run_config_to_yaml(cfg: RunConfig) -> str:
         f"  metres_per_pulse: {_yfloat(odo.metres_per_pulse)}",
         f"  velocity_noise_m_per_s: {_yfloat(odo.velocity_noise_m_per_s)}",
         f"  scale_error: {_yfloat(odo.scale_error)}  # measured = (1 + k) * true",
+        *([] if odo.scale_error_sigma is None else
+          [f"  scale_error_sigma: {_yfloat(odo.scale_error_sigma)}  # 1-sigma of that calibration"]),
         f"  lever_arm_b_m: {_yvec(odo.lever_arm_b_m)}  # IMU -> wheel contact, body FRD",
         "gnss:",
         f"  lever_arm_b_m: {_yvec(cfg.gnss.lever_arm_b_m)}  # IMU -> point gnss.csv positions",

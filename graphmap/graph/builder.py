@@ -32,7 +32,7 @@ from graphmap.factors import zero_velocity as zv
 from graphmap.factors._so3 import exp_so3
 from graphmap.factors.odometer import WheelPreintegration
 from graphmap.geodesy import LocalFrame
-from graphmap.graph.initial import InitialGuess, chain_attitudes, dead_reckoning
+from graphmap.graph.initial import InitialGuess, chain_attitudes, dead_reckoning, initial_scale_error
 from graphmap.graph.options import GraphOptions
 from graphmap.rundata import Run
 
@@ -223,10 +223,18 @@ class GraphBuilder:
         end = exit_.keyframe if exit_ else K - 1
         p_end = exit_.p_n_m - R_kf[end] @ lever_g if exit_ else None
         mean_x = np.array([p.A.T[:, 0] / max(p.dt_s, 1e-9) for p in self.pre])
-        p, v = dead_reckoning(self.t_kf_s, R_kf, mean_x, self.distance_m, cfg.odometer.scale_error,
+        self.scale_error_sigma = o.scale_error_prior_sigma(cfg.odometer.scale_error_sigma)
+        # the prior on cal = [k, mount pitch, mount heading]: run.yaml's calibration (mean, sigma)
+        self.calibration_prior = np.array([cfg.odometer.scale_error, 0.0, 0.0])
+        self.calibration_prior_sigma = np.array([self.scale_error_sigma, o.mount_pitch_sigma_rad,
+                                                 o.mount_heading_sigma_rad])
+        self.scale_error_start = initial_scale_error(R_kf, mean_x, self.distance_m, cfg.odometer.scale_error,
+                                                     self.scale_error_sigma, self.still_window >= 0,
+                                                     p_start, p_end, start, end)
+        p, v = dead_reckoning(self.t_kf_s, R_kf, mean_x, self.distance_m, self.scale_error_start,
                               self.still_window >= 0, p_start, p_end, start, end)
         self.initial = InitialGuess(R_kf, p, v, np.zeros((K, 3)), np.tile(self.gyro_bias_hat, (K, 1)),
-                                    np.array([cfg.odometer.scale_error, 0.0, 0.0]))
+                                    np.array([self.scale_error_start, 0.0, 0.0]))
 
         # --- gravity: n's tangent-plane gravity is that of the origin; the true one tilts
         # with the distance from it (5e-6 rad per 30 m: cm over a pull). Fold the
@@ -391,9 +399,8 @@ class GraphBuilder:
             g.add(gtsam.PriorFactorConstantBias(
                 B(0), gtsam.imuBias.ConstantBias(self.accel_bias_hat, self.gyro_bias_hat),
                 gtsam.noiseModel.Diagonal.Sigmas(sig_b)))
-            cal0 = self.initial.calibration
-            g.add(gtsam.PriorFactorVector(CAL_KEY, cal0, gtsam.noiseModel.Diagonal.Sigmas(
-                np.array([o.scale_error_sigma, o.mount_pitch_sigma_rad, o.mount_heading_sigma_rad]))))
+            g.add(gtsam.PriorFactorVector(CAL_KEY, self.calibration_prior,
+                                          gtsam.noiseModel.Diagonal.Sigmas(self.calibration_prior_sigma)))
         if k == self.anchor and o.attitude_prior_sigma_scale > 0:
             g.add(self._attitude_prior(k))
         if k > 0:

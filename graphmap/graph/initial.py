@@ -7,7 +7,10 @@ interval. Position: odometer dead reckoning, each interval's pulses (divided by
 interval, started at the entry fix; the misclosure at the exit fix is spread in
 proportion to the distance travelled (a slip thus shows up as a stretch). Velocity:
 central differences of those positions (zero in still windows). Biases: gyro from
-the alignment, accelerometer zero. Calibration: the run.yaml prior.
+the alignment, accelerometer zero. Calibration: the odometer scale error k from the
+pass itself (``initial_scale_error``: the dead-reckoned entry -> exit distance against
+the fixes' distance), so that no robust stage starts from a stale run.yaml value and
+takes the calibration error for slip; mount angles zero.
 """
 
 from __future__ import annotations
@@ -38,6 +41,46 @@ def chain_attitudes(R_anchor: np.ndarray, anchor: int, dR: np.ndarray) -> np.nda
     for k in range(anchor - 1, -1, -1):
         R[k] = R[k + 1] @ dR[k].T
     return R
+
+
+MIN_CHORD_M = 10.0
+"""initial_scale_error: entry and exit closer than this say too little about k."""
+MIN_STRAIGHTNESS = 0.7
+"""... nor do passes whose dead-reckoned entry -> exit distance is below this fraction of
+the distance travelled (loops, where the gyro's heading error shortens the chord)."""
+
+
+def initial_scale_error(R_nb: np.ndarray, mean_x_b: np.ndarray, distance_m: np.ndarray, stated_k: float,
+                        stated_sigma: float, still: np.ndarray, p_start_n_m: np.ndarray,
+                        p_end_n_m: np.ndarray | None, start: int, end: int) -> float:
+    """A start value of k from the pass: measured = (1 + k) true, so with the odometer
+    dead reckoning D (laid along the gyro-propagated attitudes, run.yaml's k removed) and
+    the fixes' chord C, ``1 + k = (1 + stated_k) |D| / |C|``. A rotation of the dead
+    reckoning (initial heading) does not change |D|; the gyro's heading drift changes it
+    only to second order on a straight-ish pass, hence the straightness guard.
+
+    Intervals with no pulses outside the still windows (a slip: the wheel stopped while
+    the probe moved) are filled with the distance of their neighbours, else a 6 s slip on
+    30 m would start k 6 % low. The result is kept within 3 sigma of run.yaml's value, so
+    a calibration stated as tight (run.yaml odometer.scale_error_sigma) is respected.
+    Falls back to ``stated_k`` without both fixes, on short or loopy passes."""
+    if p_end_n_m is None or end <= start:
+        return float(stated_k)
+    chord = float(np.linalg.norm(np.asarray(p_end_n_m) - np.asarray(p_start_n_m)))
+    d = np.asarray(distance_m, float).copy()
+    moving = ~(np.asarray(still[:-1], bool) & np.asarray(still[1:], bool))
+    gap = moving & (d == 0.0)
+    ok = moving & (d != 0.0)
+    if gap.any() and ok.sum() >= 2:
+        idx = np.arange(len(d))
+        d[gap] = np.interp(idx[gap], idx[ok], d[ok])
+    steps = np.einsum("kij,kj->ki", R_nb[:-1], mean_x_b) * (d / (1.0 + stated_k))[:, None]
+    dr = steps[start:end].sum(axis=0)
+    travelled = float(np.sum(np.abs(d[start:end]))) / (1.0 + stated_k)
+    if chord < MIN_CHORD_M or float(np.linalg.norm(dr)) < MIN_STRAIGHTNESS * travelled:
+        return float(stated_k)
+    k = (1.0 + stated_k) * float(np.linalg.norm(dr)) / chord - 1.0
+    return float(np.clip(k, stated_k - 3.0 * stated_sigma, stated_k + 3.0 * stated_sigma))
 
 
 def dead_reckoning(t_kf_s: np.ndarray, R_nb: np.ndarray, mean_x_b: np.ndarray, distance_m: np.ndarray,

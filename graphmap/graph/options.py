@@ -14,6 +14,8 @@ from graphmap.solvers.lm import LMSettings
 KERNELS = ("none", "huber", "tukey")
 QUANTISATION = ("state", "white", "none")
 DEG = math.pi / 180.0
+DEFAULT_SCALE_ERROR_SIGMA = 0.05
+"""Prior sigma of k when neither the options nor run.yaml state one (see GraphOptions)."""
 
 
 @dataclass(frozen=True)
@@ -88,10 +90,16 @@ class GraphOptions:
     nonholonomic_kernel_threshold: float = 3.0
 
     # --- calibration prior ------------------------------------------------------------
-    scale_error_sigma: float = 0.005
-    """1-sigma of the odometer scale error k about run.yaml odometer.scale_error (the
-    known calibration): a baseline calibration over ~30 m with 0.043 m pulses is good
-    to ~0.2 %; 0.5 % lets the data decide."""
+    scale_error_sigma: float | None = None
+    """1-sigma of the prior on the odometer scale error k about run.yaml
+    odometer.scale_error. None (default): run.yaml's odometer.scale_error_sigma when it
+    states one, else DEFAULT_SCALE_ERROR_SIGMA (5 %, weakly informative): in the field
+    the stated calibration is a nominal metres_per_pulse, a worn tyre or a calibration
+    from another pipe, a few per cent off (the thesis's wheel read 1.3 % long against
+    its manual, the real car logs 3.3 %), and the pass's own end fixes determine k far
+    better (0.1-0.2 % on 30-60 m). A tight prior that is wrong is not overruled: with
+    0.5 % and run.yaml 6 % off, k stayed 5 % off and a 60 m bore came out 1.6 m wrong
+    (field notes; scripts/benchmark_calibration.py)."""
     mount_pitch_sigma_rad: float = 1.0 * DEG
     mount_heading_sigma_rad: float = 1.0 * DEG
 
@@ -233,6 +241,13 @@ class GraphOptions:
                           lambda_max=self.lm_lambda_max, relative_error_tol=self.lm_relative_error_tol,
                           absolute_error_tol=max(self.lm_absolute_error_tol,
                                                  self.lm_error_tol_per_keyframe * n_keyframes))
+
+    def scale_error_prior_sigma(self, stated_sigma: float | None) -> float:
+        """The prior sigma of k in force: this option, else run.yaml's
+        ``odometer.scale_error_sigma`` (``stated_sigma``), else DEFAULT_SCALE_ERROR_SIGMA."""
+        if self.scale_error_sigma is not None:
+            return float(self.scale_error_sigma)
+        return float(stated_sigma) if stated_sigma is not None else DEFAULT_SCALE_ERROR_SIGMA
 
     def with_(self, **changes) -> "GraphOptions":
         return replace(self, **changes)
