@@ -7,6 +7,9 @@ Exit codes (every failure is one line on stderr, ``graphmap: error: ...``):
 1     other failure (e.g. the disk filled up while writing)
 2     bad input (the message names file and line), a bad argument, or an ``--out``
       the output rule refuses (``graphmap.outdir``)
+3     the result's quality verdict is FAIL (``graphmap.integrity``; ``run``, ``online``,
+      ``compare``: any method): the outputs are written all the same, for a look;
+      the verdict's line ``quality: FAIL: ...`` is on stderr and in report.html
 129   stopped by SIGHUP   (128 + the signal's number, as shells report it)
 130   stopped by SIGINT (Ctrl-C)
 143   stopped by SIGTERM
@@ -32,6 +35,7 @@ log = logging.getLogger("graphmap")
 EXIT_OK = 0
 EXIT_FAILURE = 1
 EXIT_BAD_INPUT = 2
+EXIT_QUALITY_FAIL = 3
 STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
 
 
@@ -180,8 +184,15 @@ def _guard(args, command: str, inputs):
     return OutputGuard(command, tuple(p for p in inputs if p is not None), getattr(args, "overwrite", False))
 
 
+def _quality(est, prefix: str = "") -> bool:
+    """Print the estimate's one-line verdict; True if it is FAIL."""
+    q = est.quality
+    _progress(prefix + (q.line() if q is not None else "quality: not assessed"))
+    return q is not None and q.verdict == "FAIL"
+
+
 def _dispatch(args) -> int:
-    """Run the command; its exit code."""
+    """Run the command; its exit code (EXIT_OK, or EXIT_QUALITY_FAIL after the outputs are written)."""
     from graphmap import pipeline
 
     if args.command == "demo":
@@ -194,6 +205,7 @@ def _dispatch(args) -> int:
         est = pipeline.run_method(args.run_dir, args.out, args.method, args.config, args.figure_workers,
                                   guard=_guard(args, "run", [*args.run_dir, args.config]))
         _progress(f"{est.method}: estimated in {est.runtime_s:.2f} s; results in {args.out}")
+        return EXIT_QUALITY_FAIL if _quality(est) else EXIT_OK
     elif args.command == "online":
         from graphmap.online import format_progress
 
@@ -202,11 +214,14 @@ def _dispatch(args) -> int:
                                      figure_workers=args.figure_workers,
                                      guard=_guard(args, "online", [args.run_dir, args.config]))
         _progress(f"{est.method}: final estimate after {est.runtime_s:.2f} s; results in {args.out}")
+        return EXIT_QUALITY_FAIL if _quality(est) else EXIT_OK
     elif args.command == "compare":
         comp = pipeline.compare(args.run_dir, args.out, config_path=args.config, progress=_progress,
                                 figure_workers=args.figure_workers,
                                 guard=_guard(args, "compare", [args.run_dir, args.config]))
         print(comp.table_markdown)
+        failed = [_quality(e, f"{e.method}: ") for e in comp.estimates]
+        return EXIT_QUALITY_FAIL if any(failed) else EXIT_OK
     elif args.command == "import":
         from graphmap import importers
 

@@ -14,7 +14,9 @@ replaced as a whole):
 ``centreline.kml``         KML 2.2 Placemark LineString (``lon,lat,h``), altitude mode absolute
                            (EGM96 heights if PROJ has the geoid grid, else ellipsoidal, said
                            in its description; see ``centreline_kml``)
-``metrics.json``           ``evaluate.metrics_to_dict`` (only when the run has truth)
+``metrics.json``           always: ``quality`` (the verdict, ``integrity.quality_to_dict``;
+                           null for a method without one); with truth also
+                           ``evaluate.metrics_to_dict``
 ``resolved_config.yaml``   the configuration the caller resolved (passed in as a dict)
 ``plan.png`` ...           figures from ``graphmap.plots.method_figures``
 ``report.html``            ``graphmap.report.render_report``, self-contained
@@ -37,7 +39,8 @@ import yaml
 
 from graphmap.evaluate import Centreline, Metrics, centreline, metrics, metrics_to_dict
 from graphmap.io import atomic_directory, atomic_write_text
-from graphmap.results import TrajectoryEstimate
+from graphmap.integrity import quality_to_dict
+from graphmap.results import Quality, TrajectoryEstimate
 from graphmap.rundata import Run
 
 log = logging.getLogger(__name__)
@@ -180,8 +183,12 @@ def write_centreline_kml(path: str | Path, cl: Centreline, run_name: str = "") -
 
 
 # --- metrics.json, resolved configuration ------------------------------------------------
-def write_metrics_json(path: str | Path, m: Metrics) -> Path:
-    return atomic_write_text(path, json.dumps(metrics_to_dict(m), indent=2, allow_nan=False) + "\n")
+def write_metrics_json(path: str | Path, m: Metrics | None, quality: Quality | None = None) -> Path:
+    """``{"quality": ..., <metrics_to_dict(m) when there is truth>}``."""
+    d = {"quality": None if quality is None else quality_to_dict(quality)}
+    if m is not None:
+        d.update(metrics_to_dict(m))
+    return atomic_write_text(path, json.dumps(d, indent=2, allow_nan=False) + "\n")
 
 
 def _plain(x):
@@ -235,9 +242,8 @@ def write_method_outputs(out_dir: str | Path, run: Run, est: TrajectoryEstimate,
         write_centreline_csv(tmp / CENTRELINE_CSV, cl)
         write_centreline_geojson(tmp / CENTRELINE_GEOJSON, cl, name)
         write_centreline_kml(tmp / CENTRELINE_KML, cl, name)
-        if m is not None:
-            write_metrics_json(tmp / METRICS_JSON, m)
-            files.append(METRICS_JSON)
+        write_metrics_json(tmp / METRICS_JSON, m, est.quality)
+        files.append(METRICS_JSON)
         write_resolved_config(tmp / RESOLVED_CONFIG, resolved_config)
         files.append(RESOLVED_CONFIG)
         pngs: dict[str, bytes] = draw() if draw is not None else {}  # drawn meanwhile by the workers

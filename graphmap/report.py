@@ -3,7 +3,8 @@ an inline stylesheet, no scripts and no external links) that a surveyor can send
 a client. Built by string assembly; every piece of text is escaped with
 ``html.escape``.
 
-Sections: summary (run, method, span, length, ends in WGS84 and the output CRS,
+Sections: quality verdict (PASS / WARN / FAIL with its reasons and the statistics
+behind it, ``graphmap.integrity``), summary (run, method, span, length, ends in WGS84 and the output CRS,
 accuracy against the 10 cm / 30 cm / 0.5 %-of-length requirements when truth
 exists), plan and profile with the 2-sigma band, errors (when truth exists),
 uncertainty, calibration estimates, still periods and detected slips (robust
@@ -52,7 +53,8 @@ td.l,th.l{text-align:left}
 figure{margin:1em 0}
 figure img{max-width:100%;border:1px solid #ddd}
 figcaption{font-size:.9em;color:#555}
-.ok{color:#161}.bad{color:#a11}
+.ok{color:#161}.bad{color:#a11}.warn{color:#a60}
+.verdict{font-size:1.4em;font-weight:bold}
 pre{background:#f6f6f6;padding:.6em;overflow-x:auto;font-size:.85em}
 .small{font-size:.85em;color:#555}
 """
@@ -199,6 +201,58 @@ def _calibration(est: TrajectoryEstimate, m: Metrics | None) -> str:
     return _table(["parameter", "estimate", "1σ", "truth (simulator)", "error"], rows)
 
 
+_VERDICT_CLASS = {"PASS": "ok", "WARN": "warn", "FAIL": "bad"}
+
+
+def _quality(est: TrajectoryEstimate) -> str:
+    q = est.quality
+    if q is None:
+        return "<p>This method's result was not assessed.</p>"
+    parts = [f'<p class="verdict {_VERDICT_CLASS.get(q.verdict, "")}">{_e(q.verdict)}</p>']
+    if q.reasons:
+        parts.append("<ul>" + "".join(f"<li>{_e(r)}</li>" for r in q.reasons) + "</ul>")
+    else:
+        parts.append("<p>Every test of the adjustment passed.</p>")
+    rows = []
+    if q.variance_factor is not None:
+        rows.append(("Variance factor s0²", _e(f"{q.variance_factor:.3f} (χ² {q.chi2:.1f}, {q.dof} degrees of "
+                                                f"freedom; bound {q.chi2_limit / q.dof:.3f})")))
+    rows.append(("Rows rejected by the robust kernels", _e(str(q.rejected_rows))))
+    if q.converged is not None:
+        rows.append(("Converged", _e("yes" if q.converged else "no")))
+    if q.slip is not None:
+        sl = q.slip
+        rows.append(("Rejected odometer increments",
+                     _e(f"{sl.rejected_increments} ({sl.rejected_distance_m:.2f} m of "
+                        f"{sl.odometer_distance_m:.2f} m counted; longest {sl.longest_span_s:.1f} s; wheel counted "
+                        f"{sl.counted_while_rejected_m:.2f} m inside them, {sl.counted_more_m:.2f} m more than "
+                        f"the probe moved)")))
+    for c in q.calibration:
+        deg = "mount" in c.name
+        val = (lambda x: f"{math.degrees(x):.3f}°") if deg else (lambda x: f"{x:+.5f}")
+        rows.append((f"{c.name} vs prior", _e(f"{val(c.estimate)} vs {val(c.prior)} ± {val(c.prior_sigma)}: "
+                                              f"w = {c.w:+.2f}")))
+    parts.append(_kv(rows))
+    if q.fixes:
+        def w3(t):
+            return "—" if t is None else ", ".join("—" if x is None else f"{x:+.2f}" for x in t)
+        parts.append(_table(["fix", "residual e/n/u [m]", "redundancy e/n/u", "w e/n/u"],
+                            [[_e(f.name), _e(", ".join(f"{x:+.3f}" for x in f.residual_enu_m)),
+                              _e("—" if f.redundancy_enu is None else ", ".join(f"{x:.2f}" for x in f.redundancy_enu)),
+                              _e(w3(f.w_enu))] for f in q.fixes]))
+    if q.groups:
+        parts.append("<details><summary>fit by kind of factor</summary>" + _table(
+            ["factor", "rows", "rejected", "χ²/row", "max |r|", "at t [s]"],
+            [[_e(g.name), str(g.rows), str(g.rejected_rows),
+              _f(g.chi2 / max(g.rows - g.rejected_rows, 1), 3), _f(g.max_abs_residual, 2),
+              _f(g.worst_t_s, 1)] for g in q.groups]) + "</details>")
+    if q.notes:
+        parts.append('<p class="small">' + "<br>".join(_e(n) for n in q.notes) + "</p>")
+    parts.append('<p class="small">Residuals are whitened with the base noise models (robust kernels taken '
+                 "off); w is a residual over its own standard deviation. See graphmap.integrity.</p>")
+    return "".join(parts)
+
+
 GNSS_CHECK_LIMIT = 3.0  # a fix more than this many of its sigmas off the estimate is flagged
 
 
@@ -226,6 +280,7 @@ def render_report(run: Run, est: TrajectoryEstimate, cl: Centreline, m: Metrics 
     body = [f"<h1>{_e(title)}</h1>",
             f'<p class="small">graphmap {_e(graphmap.__version__)}, generated '
             f'{_e(when.strftime("%Y-%m-%d %H:%M UTC"))}</p>',
+            "<h2>Quality verdict</h2>", _quality(est),
             "<h2>Summary</h2>", _summary(run, est, cl, m)]
 
     def fig(stem: str) -> None:

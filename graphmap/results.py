@@ -35,6 +35,85 @@ class RobustWeights:
 
 
 @dataclass(frozen=True)
+class FactorGroupFit:
+    """Fit of one kind of factor in the final graph (``graphmap.integrity``): residuals
+    whitened with the base (un-robustified) noise model."""
+
+    name: str  # "imu", "odometer", "non-holonomic", "zero-velocity", "no-motion", "gnss", "pipe", priors ...
+    rows: int
+    rejected_rows: int  # rows the robust kernel weighted below 0.5 (left out of chi2)
+    chi2: float  # sum of squared whitened residuals of the accepted rows
+    max_abs_residual: float  # largest accepted |whitened residual|
+    worst_t_s: float | None = None  # time of the factor holding it, where it has one
+
+
+@dataclass(frozen=True)
+class FixCheck:
+    """A GNSS fix against the adjustment: residual (estimate - fix, e/n/u), its redundancy
+    number r = Q_ee / Q_ll per axis (0: the fix is absorbed, nothing checks it), and the
+    normalised residual w = e / sqrt(Q_ee) where r is large enough to test (else None)."""
+
+    name: str
+    residual_enu_m: tuple[float, float, float]
+    redundancy_enu: tuple[float, float, float] | None = None
+    w_enu: tuple[float | None, float | None, float | None] | None = None
+
+
+@dataclass(frozen=True)
+class SlipCheck:
+    """The odometer increments the robust kernel rejected, judged as wheel slip."""
+
+    rejected_increments: int
+    longest_span_s: float  # longest run of consecutive rejected increments
+    rejected_distance_m: float  # distance the estimate moved over the rejected increments
+    odometer_distance_m: float  # distance the odometer counted over the whole pass
+    counted_while_rejected_m: float  # odometer count inside rejected spans (a slipping wheel counts ~0)
+    counted_more_m: float  # rejected increments where the odometer counted more than the estimate moved
+
+
+@dataclass(frozen=True)
+class PriorCheck:
+    """An estimated calibration against its prior: w = (estimate - prior) / sqrt(sigma_prior^2
+    - sigma_posterior^2) (the prior's residual normalised by its own redundancy)."""
+
+    name: str
+    estimate: float
+    prior: float
+    prior_sigma: float
+    w: float
+
+
+@dataclass(frozen=True)
+class Quality:
+    """The adjustment's self-test (``graphmap.integrity``): verdict PASS / WARN / FAIL and
+    why, with the statistics it rests on. ``variance_factor`` s0^2 = chi2 / dof over the
+    accepted rows (dof = accepted rows - state dimensions); ``chi2_limit`` its upper
+    test bound."""
+
+    verdict: str  # "PASS", "WARN" or "FAIL"
+    reasons: tuple[str, ...] = ()
+    variance_factor: float | None = None
+    chi2: float | None = None
+    dof: int | None = None
+    chi2_limit: float | None = None
+    rejected_rows: int = 0
+    groups: tuple[FactorGroupFit, ...] = ()
+    fixes: tuple[FixCheck, ...] = ()
+    slip: SlipCheck | None = None
+    calibration: tuple[PriorCheck, ...] = ()
+    converged: bool | None = None
+    notes: tuple[str, ...] = ()  # what was not (or could not be) checked
+
+    def line(self, max_reasons: int = 2) -> str:
+        """One console line: ``quality: WARN: reason; reason (+N more in the report)``."""
+        if not self.reasons:
+            return f"quality: {self.verdict}"
+        more = len(self.reasons) - max_reasons
+        return (f"quality: {self.verdict}: {'; '.join(self.reasons[:max_reasons])}"
+                + (f" (+{more} more in the report)" if more > 0 else ""))
+
+
+@dataclass(frozen=True)
 class TrajectoryEstimate:
     method: str
     frame: LocalFrame
@@ -48,3 +127,4 @@ class TrajectoryEstimate:
     stationary_s: tuple[tuple[float, float], ...] = ()  # still windows used
     runtime_s: float = 0.0  # wall time of the estimation itself
     notes: tuple[str, ...] = ()  # human-readable remarks for the report
+    quality: Quality | None = None  # the adjustment's self-test (graphmap.integrity)

@@ -51,6 +51,7 @@ from graphmap import alignment
 from graphmap.ekf import filters, model
 from graphmap.ekf.mechanisation import NavState, gravity_ned
 from graphmap.ekf.options import EkfOptions
+from graphmap.integrity import assess_filter
 from graphmap.geodesy import R_ENU_FROM_NED, LocalFrame, R_nb_from_euler, euler_from_R_nb
 from graphmap.results import OdometerCalibration, RobustWeights, TrajectoryEstimate
 from graphmap.rundata import Run
@@ -105,7 +106,8 @@ def estimate(run: Run, method: str, options: EkfOptions | None = None) -> Trajec
                      "(jointly) and velocity")
     runtime = time.perf_counter() - t0
     log.info("%s: %d epochs in %.2f s", method, len(out.t_s), runtime)
-    return _to_estimate(method, frame, out, P, run, variant, windows, runtime, tuple(notes))
+    est = _to_estimate(method, frame, out, P, run, variant, windows, runtime, tuple(notes))
+    return dataclasses.replace(est, quality=assess_filter(est, options.mount_sigma_rad))
 
 
 # --- setting up a pass ---------------------------------------------------------------

@@ -25,6 +25,7 @@ from graphmap.graph.builder import CAL_KEY, GraphBuilder, kernel_weight
 from graphmap.graph import pipefactors as _pipe
 from graphmap.graph.densify import densify
 from graphmap.graph.options import GraphOptions
+from graphmap.integrity import assess_graph
 from graphmap.results import OdometerCalibration, RobustWeights, TrajectoryEstimate
 from graphmap.rundata import Run
 from graphmap.solvers.lm import optimize
@@ -116,13 +117,25 @@ def trajectory_from_solution(builder: GraphBuilder, graph, sol, o: GraphOptions,
 
     sigma_kf = None
     cal_sigma = (None, None, None)
+    m = marginals_error = None
     if o.marginals:
-        m = position_marginals(graph, sol, [Xk(k) for k in range(K)], [CAL_KEY], prepare=prepare or builder.prepare)
-        sigma_kf = np.sqrt(np.maximum(np.diagonal(m.cov_p_n_m2, axis1=1, axis2=2), 0.0))
-        cal_sigma = tuple(float(s) for s in np.sqrt(np.diag(m.cov_other[CAL_KEY])))
+        try:
+            m = position_marginals(graph, sol, [Xk(k) for k in range(K)], [CAL_KEY],
+                                   prepare=prepare or builder.prepare)
+            if not (np.all(np.isfinite(m.cov_p_n_m2)) and np.all(np.isfinite(m.cov_other[CAL_KEY]))):
+                m, marginals_error = None, "non-finite covariances"
+        except RuntimeError as exc:  # no sigma rather than nan: the verdict says why
+            marginals_error = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        if m is not None:
+            sigma_kf = np.sqrt(np.maximum(np.diagonal(m.cov_p_n_m2, axis1=1, axis2=2), 0.0))
+            cal_sigma = tuple(float(s) for s in np.sqrt(np.diag(m.cov_other[CAL_KEY])))
 
     r = builder.distance_residuals(sol)
     w = kernel_weight(o.odometer_kernel, o.odometer_kernel_threshold, r)
+    quality = assess_graph(graph, sol, builder, cov_p_n_m2=None if m is None else m.cov_p_n_m2,
+                           cal_cov=None if m is None else m.cov_other[CAL_KEY], marginals_error=marginals_error,
+                           solver_notes=notes, prepare=prepare or builder.prepare, odometer_weights=w,
+                           odometer_residuals=r)
     t_mid = 0.5 * (builder.t_kf_s[:-1] + builder.t_kf_s[1:])
     rejected = int(np.sum(w < 0.5))
     if rejected:
@@ -137,4 +150,5 @@ def trajectory_from_solution(builder: GraphBuilder, graph, sol, o: GraphOptions,
         sigma_p_n_m=s_out,
         calibration=OdometerCalibration(float(cal[0]), float(cal[1]), float(cal[2]), *cal_sigma),
         robust_weights=RobustWeights(t_mid, w),
-        stationary_s=builder.stationary_s, runtime_s=time.perf_counter() - t_start, notes=tuple(notes))
+        stationary_s=builder.stationary_s, runtime_s=time.perf_counter() - t_start, notes=tuple(notes),
+        quality=quality)

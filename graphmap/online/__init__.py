@@ -103,7 +103,7 @@ def estimate(run: Run, options: OnlineOptions | None = None,
     """Method fg-isam2: the run streamed through iSAM2 as fast as possible; the final estimate."""
     t0 = time.perf_counter()
     sm = smoother_for(run, options, graph_options)
-    est = run_stream(run, sm)
+    est = _with_quality(sm, run_stream(run, sm))
     return _with_runtime(est, time.perf_counter() - t0)
 
 
@@ -126,7 +126,7 @@ def live_replay(run: Run, options: OnlineOptions | None = None, graph_options: G
     rt = options.realtime if realtime is None else realtime
     t0 = time.perf_counter()
     sm = smoother_for(run, options, graph_options)
-    est = run_stream(run, sm, rt, progress)
+    est = _with_quality(sm, run_stream(run, sm, rt, progress))
     est = _with_runtime(est, time.perf_counter() - t0)
     return OnlineResult(est, sm.history, online_csv(sm.history))
 
@@ -162,6 +162,36 @@ def format_progress(live: LiveEstimate) -> str:
     return (f"t {live.t_s:7.1f} s  chainage {live.chainage_m:8.2f} m  e {e:9.2f} n {n:9.2f} u {u:7.2f} m  "
             f"sigma h {sh:6.2f} v {float(live.sigma_p_n_m[2]):5.2f} m  update {1e3 * live.update_time_s:6.1f} ms  "
             f"w_min {live.robust_weight_min:4.2f}  [{'+'.join(live.gnss) or '-'}]{flag}")
+
+
+def _with_quality(sm: OnlineSmoother, est: TrajectoryEstimate) -> TrajectoryEstimate:
+    """The final estimate with fg-batch's verdict (``graphmap.integrity.assess_graph``) on
+    the smoother's final graph (its live factors, the batch-equivalent graph after the
+    final relinearisation) and solution; the marginals are computed again for it."""
+    from dataclasses import replace
+
+    import gtsam
+
+    from graphmap.graph.builder import CAL_KEY
+    from graphmap.integrity import assess_graph
+    from graphmap.solvers.marginals import position_marginals
+
+    b = sm.builder
+    graph = gtsam.NonlinearFactorGraph()
+    for f in sm._live_factors():
+        graph.add(f)
+    sol = sm._isam.calculateBestEstimate()
+    X = b.keys()[0]
+    cov = cal = err = None
+    try:
+        m = position_marginals(graph, sol, [X(k) for k in range(b.n_keyframes)], [CAL_KEY])
+        cov, cal = m.cov_p_n_m2, m.cov_other[CAL_KEY]
+    except RuntimeError as exc:
+        err = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    weights = est.robust_weights.weight if est.robust_weights is not None else None
+    q = assess_graph(graph, sol, b, cov_p_n_m2=cov, cal_cov=cal, marginals_error=err, solver_notes=est.notes,
+                     prepare=lambda values: None, odometer_weights=weights)
+    return replace(est, quality=q)
 
 
 def _with_runtime(est: TrajectoryEstimate, runtime_s: float) -> TrajectoryEstimate:

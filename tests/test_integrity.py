@@ -1,0 +1,189 @@
+"""The adjustment's self-test (graphmap.integrity): a clean run passes, and each
+corruption of the in-memory run (so that load-time checks do not repair it first)
+comes out WARN or FAIL naming a cause. The 30 m reference run is simulated once."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from graphmap import graph, integrity
+from graphmap.graph.options import GraphOptions
+from graphmap.alignment import run_frame
+from graphmap.evaluate import metrics
+from graphmap.results import Quality, SlipCheck
+from graphmap.sim import load_sim_config, simulate
+
+REFERENCE = "graphmap/data/thesis_w_pipe.yaml"
+
+
+@pytest.fixture(scope="module")
+def sim_config():
+    return load_sim_config(REFERENCE)
+
+
+@pytest.fixture(scope="module")
+def options():
+    return GraphOptions()
+
+
+@pytest.fixture(scope="module")
+def run(sim_config):
+    return simulate(sim_config, seed=1).forward
+
+
+@pytest.fixture(scope="module")
+def clean(run, options):
+    return graph.estimate(run, options)
+
+
+def _shift_fix(run, name, d_enu_m):
+    frame = run_frame(run)
+    fixes = []
+    for f in run.gnss:
+        if f.name == name:
+            p = np.asarray(frame.geodetic_to_enu(f.lat_deg, f.lon_deg, f.h_m), float).reshape(3) + d_enu_m
+            lat, lon, h = frame.enu_to_geodetic(p)
+            f = dataclasses.replace(f, lat_deg=float(lat), lon_deg=float(lon), h_m=float(h))
+        fixes.append(f)
+    return dataclasses.replace(run, gnss=tuple(fixes))
+
+
+def _along_track(run) -> np.ndarray:
+    """Unit vector entry -> exit (horizontal)."""
+    frame = run_frame(run)
+    a, b = (np.asarray(frame.geodetic_to_enu(f.lat_deg, f.lon_deg, f.h_m), float).reshape(3)
+            for f in (run.fix("entry"), run.fix("exit")))
+    d = (b - a) * np.array([1.0, 1.0, 0.0])
+    return d / np.linalg.norm(d)
+
+
+@pytest.fixture(scope="module")
+def verdict(options):
+    def f(run):
+        est = graph.estimate(run, options)
+        return est, est.quality
+    return f
+
+
+def test_clean_run_passes(run, clean):
+    q = clean.quality
+    assert isinstance(q, Quality)
+    assert q.verdict == "PASS", q.reasons
+    assert q.variance_factor is not None and 0.0 < q.variance_factor < q.chi2_limit / q.dof
+    assert q.converged is True
+    assert q.slip is not None and q.slip.rejected_increments > 0  # the simulated 6 s slip, judged plausible
+    assert {f.name for f in q.fixes} == {"entry", "exit"}
+    assert clean.sigma_p_n_m is not None and np.all(np.isfinite(clean.sigma_p_n_m))
+    assert q.line() == "quality: PASS"
+
+
+def test_exit_fix_moved_5_m_along_the_pipe_is_flagged(run, clean, verdict):
+    est, q = verdict(_shift_fix(run, "exit", 5.0 * _along_track(run)))
+    assert metrics(est, run).primary.max_horizontal_m > 1.0  # the result is wrong ...
+    assert q.verdict in ("WARN", "FAIL")  # ... and says so
+    text = " ".join(q.reasons)
+    assert "slip" in text or "scale" in text
+    assert "GNSS fix" in text or "fix" in text  # the cause is named (a fix, entry/exit not separable)
+
+
+def test_exit_fix_moved_5_m_backwards_is_flagged(run, verdict):
+    est, q = verdict(_shift_fix(run, "exit", -5.0 * _along_track(run)))
+    assert q.verdict in ("WARN", "FAIL"), q.reasons
+    assert any("scale" in r or "odometer" in r for r in q.reasons)
+    assert any("fix" in r for r in q.reasons)
+
+
+@pytest.mark.parametrize("name", ["entry", "exit"])
+def test_fix_height_off_2_m_is_flagged(run, name, verdict):
+    est, q = verdict(_shift_fix(run, name, np.array([0.0, 0.0, 2.0])))
+    assert metrics(est, run).primary.max_height_m > 1.0
+    assert q.verdict in ("WARN", "FAIL"), q.reasons
+    assert any("mount pitch" in r or "GNSS fix" in r for r in q.reasons)
+
+
+def test_fix_from_another_site_fails(run, verdict):
+    _, q = verdict(_shift_fix(run, "exit", np.array([3000.0, 1000.0, 0.0])))
+    assert q.verdict == "FAIL"
+    assert any("scale" in r for r in q.reasons)
+
+
+def test_one_gyro_value_of_50_rad_per_s_is_not_a_pass(run, verdict):
+    w = run.imu.omega_b_rad_per_s.copy()
+    w[len(w) // 2, 2] = 50.0
+    _, q = verdict(dataclasses.replace(run, imu=dataclasses.replace(run.imu, omega_b_rad_per_s=w)))
+    assert q.verdict != "PASS"
+
+
+def test_garbage_gyro_value_fails_without_nan_sigma(run, verdict):
+    w = run.imu.omega_b_rad_per_s.copy()
+    w[len(w) // 2, 2] = 1e9
+    est, q = verdict(dataclasses.replace(run, imu=dataclasses.replace(run.imu, omega_b_rad_per_s=w)))
+    assert q.verdict == "FAIL"
+    assert est.sigma_p_n_m is None or np.all(np.isfinite(est.sigma_p_n_m))
+
+
+def test_wrong_metres_per_pulse_is_not_a_pass(run, verdict):
+    c = run.config
+    bad = dataclasses.replace(c, odometer=dataclasses.replace(c.odometer,
+                                                              metres_per_pulse=1.2 * c.odometer.metres_per_pulse))
+    _, q = verdict(dataclasses.replace(run, config=bad))
+    assert q.verdict != "PASS"
+    assert any("scale" in r or "slip" in r for r in q.reasons)
+
+
+# --- the pieces, closed-form ------------------------------------------------------------------
+def test_chi2_quantile_matches_known_values():
+    # chi2(100) upper 0.001: 149.449; chi2(1000) upper 0.001: 1143.917; chi2(15) upper 0.05: 24.996
+    assert integrity.chi2_quantile(100, 1e-3) == pytest.approx(149.449, rel=2e-3)
+    assert integrity.chi2_quantile(1000, 1e-3) == pytest.approx(1143.917, rel=1e-3)
+    assert integrity.chi2_quantile(15, 0.05) == pytest.approx(24.996, rel=5e-3)
+
+
+def test_slip_check_tells_a_stopped_wheel_from_a_turning_one():
+    s = integrity.IntegritySettings()
+    t = np.arange(101.0)
+    moved = np.full(100, 0.3)
+    counted = moved.copy()
+    w = np.ones(100)
+    # a real slip: 6 intervals where the wheel stopped (count 0), rejected
+    counted_slip = counted.copy()
+    counted_slip[10:16] = 0.0
+    w_slip = w.copy()
+    w_slip[10:16] = 0.0
+    sc = integrity.slip_check(t, counted_slip, moved, w_slip, s)
+    assert sc == SlipCheck(6, 6.0, pytest.approx(1.8), pytest.approx(28.2), 0.0, 0.0)
+    assert integrity.slip_findings(sc, s) == []
+    # the same rejection where the wheel kept counting: not a slip
+    sc2 = integrity.slip_check(t, counted, moved * 1.3, w_slip, s)
+    assert sc2.counted_while_rejected_m == pytest.approx(4 * 0.3)
+    assert "FAIL" in [lvl for lvl, _ in integrity.slip_findings(sc2, s)]
+    # a 15 s span: implausibly long
+    w_long = w.copy()
+    w_long[5:20] = 0.0
+    counted_long = counted.copy()
+    counted_long[5:20] = 0.0
+    levels = [lvl for lvl, _ in integrity.slip_findings(integrity.slip_check(t, counted_long, moved, w_long, s), s)]
+    assert levels and levels[0] in ("WARN", "FAIL")
+
+
+def test_prior_check_normalises_by_the_prior_redundancy():
+    c = integrity.prior_check("k", 0.05, 0.0, 0.01, 0.006)
+    assert c.w == pytest.approx(0.05 / 0.008)
+    levels = integrity.calibration_findings([c], integrity.IntegritySettings(), True)
+    assert levels and levels[0][0] == "FAIL" and "cannot be told apart" in levels[0][1]
+
+
+def test_verdict_is_the_worst_finding():
+    assert integrity.verdict_of([]) == ("PASS", ())
+    assert integrity.verdict_of([("WARN", "a"), ("FAIL", "b")]) == ("FAIL", ("b", "a"))
+
+
+def test_quality_goes_to_json_without_nan(clean):
+    d = integrity.quality_to_dict(clean.quality)
+    text = json.dumps(d, allow_nan=False)
+    assert json.loads(text)["verdict"] == "PASS"
+    assert d["dof"] > 0 and d["fixes"][0]["name"] in ("entry", "exit")
