@@ -505,8 +505,9 @@ def _first_line_with_extra_fields(path: Path, n_fields: int) -> int | None:
 
 
 def _read_numeric_csv(path: Path, required: Sequence[str], optional: Sequence[str] = (),
-                      min_rows: int = 1) -> dict[str, np.ndarray]:
-    """Read a CSV of numbers; every cell must be a finite number. Returns float64 columns."""
+                      min_rows: int = 1, may_be_empty: Sequence[str] = ()) -> dict[str, np.ndarray]:
+    """Read a CSV of numbers; every cell must be a finite number, except that the columns
+    ``may_be_empty`` may hold empty cells (read as NaN). Returns float64 columns."""
     if not path.is_file():
         raise InputError(path, None, "file is missing" if not path.exists() else "not a regular file")
     names = _read_header(path)
@@ -541,7 +542,7 @@ def _read_numeric_csv(path: Path, required: Sequence[str], optional: Sequence[st
                 i = int(bad[0])
                 raise InputError(path, i + 2, f"column {c!r}: non-numeric value {str(col.iloc[i])!r}")
             values = coerced.to_numpy(dtype=float)
-        finite = np.isfinite(values)
+        finite = np.isfinite(values) | (np.isnan(values) & (c in may_be_empty))
         if not finite.all():
             i = int(np.flatnonzero(~finite)[0])
             if df.iloc[i].isna().all():
@@ -715,7 +716,9 @@ def read_truth(path: str | Path) -> TruthCentreline:
 
 def read_truth_trajectory(path: str | Path) -> TruthTrajectory:
     path = Path(path)
-    c = _read_numeric_csv(path, TRUTH_TRAJECTORY_COLUMNS)
+    # a real log's RTK truth may have no attitude or velocity (shared/real: empty columns)
+    c = _read_numeric_csv(path, TRUTH_TRAJECTORY_COLUMNS,
+                          may_be_empty=("vn", "ve", "vd", "roll", "pitch", "heading"))
     _require_strictly_increasing(path, c["t"], "t")
     _require_range(path, c["lat"], "lat", -90.0, 90.0)
     _require_range(path, c["lon"], "lon", -180.0, 180.0)
