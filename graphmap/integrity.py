@@ -421,7 +421,7 @@ def assess_graph(graph, values, builder, *, cov_p_n_m2: np.ndarray | None = None
                            for j, n in enumerate(_CAL_NAMES))
         findings.extend(calibration_findings(cal_checks, s, two_fixes))
         dk = float(cal[0] - prior[0])
-        if abs(dk) > s.scale_error_plausible and abs(cal_checks[0].w) <= s.prior_w_warn:
+        if abs(dk) > s.scale_error_plausible:
             findings.append((FAIL if abs(dk) > s.scale_error_implausible else WARN,
                              f"the odometer reads {100 * dk:+.1f} % against run.yaml's calibration: more than a stale "
                              "calibration does; a wrong entry/exit fix along the pipe (absorbed by the scale; with "

@@ -187,3 +187,25 @@ def test_quality_goes_to_json_without_nan(clean):
     text = json.dumps(d, allow_nan=False)
     assert json.loads(text)["verdict"] == "PASS"
     assert d["dof"] > 0 and d["fixes"][0]["name"] in ("entry", "exit")
+
+
+def test_cli_exits_3_on_fail_after_writing_and_prints_one_line(monkeypatch, capsys, clean, tmp_path):
+    from graphmap import cli, pipeline
+
+    failed = dataclasses.replace(clean, quality=Quality("FAIL", ("the final Levenberg-Marquardt stage did not "
+                                                                 "converge",)))
+    calls = []
+
+    def fake_run_method(run_dir, out_dir, *a, **k):
+        calls.append(out_dir)  # the outputs are written by run_method before the verdict decides the code
+        return failed
+
+    monkeypatch.setattr(pipeline, "run_method", fake_run_method)
+    (tmp_path / "run").mkdir()
+    code = cli.main(["run", str(tmp_path / "run"), "--out", str(tmp_path / "out")])
+    assert code == cli.EXIT_QUALITY_FAIL == 3
+    assert calls
+    err = capsys.readouterr().err
+    assert "quality: FAIL: the final Levenberg-Marquardt stage did not converge" in err
+    monkeypatch.setattr(pipeline, "run_method", lambda *a, **k: clean)
+    assert cli.main(["run", str(tmp_path / "run"), "--out", str(tmp_path / "out")]) == 0
