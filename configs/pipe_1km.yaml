@@ -61,6 +61,11 @@ timeline:
   pull_speed_m_per_s: 0.5       # mean speed of the pull
   imu_rate_hz: 100
   odometer_rate_hz: 100
+  stops: []                     # intermediate stops, e.g. [{at_fraction: 0.33, duration_s: 20}]: the probe stands
+                                # still for duration_s from when the pull has moved for at_fraction (0..1) of its
+                                # moving time (pipe length / pull_speed); the speed ramps down before and up after
+                                # over 2 s (C2), the pull lasts that much longer; in every pass; written to
+                                # run.yaml's stationary_s with the end windows when declare_stationary is true
 
 hand_pull:                      # how a person pulls the rope
   oscillation_amplitude: 0.3    # hand-over-hand speed oscillation, fraction of the mean speed (< 0.8)
@@ -89,10 +94,16 @@ imu:                            # the true sensor errors: Microstrain 3DM-GX3-45
 odometer:
   metres_per_pulse: 0.04313                 # from the manual
   calibrated_scale_error: 0.013             # k in measured = (1 + k) true, from the baseline calibration (Table 6.1); written to run.yaml
-  scale_error_residual_sigma: 0.002         # the true k differs from the calibration by N(0, sigma)
+  calibration: stated                       # stated: run.yaml states calibrated_scale_error; uncalibrated: run.yaml
+                                            # states 0 (a nominal metres_per_pulse) and the true k is +-U(2 %, 4 %)
+  scale_error_residual_sigma: 0.02          # the true k differs from the calibration by N(0, sigma): a stale
+                                            # calibration, as in the field (tyre wear and pressure, a calibration on
+                                            # another pipe or surface, temperature; the thesis's odometer read 1.3 %
+                                            # long against its manual value, real car wheels 3.2-3.3 % against
+                                            # nominal). 0.002 would be a calibration made on this pipe today
   velocity_noise_m_per_s: 0.021             # wheel jitter while moving (Section 6.2.4)
-  mount_pitch_sigma_deg: 0.5                # true mount misalignment of the odometer, drawn per run
-  mount_heading_sigma_deg: 0.5
+  mount_pitch_sigma_deg: 1.0                # true mount misalignment of the odometer, drawn per run: field mounts
+  mount_heading_sigma_deg: 1.0              # are off by up to ~1-2 deg (a bracket, a wheel on a worn axle)
   lever_arm_b_m: [0.25, 0.05, 0.03]         # IMU -> wheel contact, body FRD
   slips_s: [[600, 606]]                      # the wheel slipped (count froze while moving), A -> B pass
 

@@ -4,7 +4,7 @@
 ``graphmap.rundata.Run`` of the thesis's reference experiment.
 """
 
-from graphmap.sim.config import SimConfig, load_sim_config, parse_sim_config
+from graphmap.sim.config import SimConfig, SimStop, load_sim_config, parse_sim_config
 from graphmap.sim.simulate import SimResult, simulate
 
-__all__ = ["SimConfig", "SimResult", "load_sim_config", "parse_sim_config", "simulate"]
+__all__ = ["SimConfig", "SimResult", "SimStop", "load_sim_config", "parse_sim_config", "simulate"]

@@ -11,7 +11,7 @@ import numpy as np
 from graphmap.geodesy import check_projected_crs
 from graphmap.sim.pipe import PipePiece
 from graphmap.units import DEG_PER_H_TO_RAD_PER_S, DEG_TO_RAD
-from graphmap.yamlconf import Section, read_yaml, read_yaml_file
+from graphmap.yamlconf import Items, Section, read_yaml, read_yaml_file
 
 SIM_FORMAT = "graphmap-sim/1"
 
@@ -40,6 +40,25 @@ class SimOdometer:
     mount_heading_sigma_rad: float
     lever_arm_b_m: np.ndarray
     slips_s: tuple[tuple[float, float], ...]  # count frozen while the probe moves (A->B pass)
+    # "stated": run.yaml states calibrated_scale_error, true k = calibrated + N(0, residual sigma);
+    # "uncalibrated": run.yaml states 0, true k = +-U(2 %, 4 %) (random sign; calibrated_scale_error unused)
+    calibration: str = "stated"
+    # when set (benchmarks, via dataclasses.replace), run.yaml states exactly true k - offset,
+    # whatever the calibration mode (0: the oracle). The true k is drawn as without it.
+    scale_error_offset: float | None = None
+
+
+CALIBRATIONS = ("stated", "uncalibrated")
+UNCALIBRATED_K_RANGE = (0.02, 0.04)  # |true k| of an uncalibrated odometer (nominal metres_per_pulse)
+
+
+@dataclass(frozen=True)
+class SimStop:
+    """An intermediate stop: the probe stands still for ``duration_s``, starting when
+    the pull has moved for ``at_fraction`` of its moving time (length / mean speed)."""
+
+    at_fraction: float
+    duration_s: float
 
 
 @dataclass(frozen=True)
@@ -94,6 +113,7 @@ class SimConfig:
     control_points_every_m: float | None = None  # surveyed points along the pipe (gnss.csv rows with t)
     pipe_section_m: float | None = None  # length of the straight pipes, written to run.yaml when known
     joint_shocks: SimJointShocks | None = None  # jolts in the accelerometer at the joints (every pipe_section_m)
+    stops: tuple[SimStop, ...] = ()  # intermediate stops in each pull (timeline.stops)
 
     def with_length_scaled(self, factor: float) -> "SimConfig":
         """The same pipe with every piece's length multiplied (e.g. a 1 km version)."""
@@ -141,6 +161,19 @@ def _parse(root: Section) -> SimConfig:
     speed = tl.number("pull_speed_m_per_s", positive=True)
     imu_rate = tl.number("imu_rate_hz", positive=True)
     odo_rate = tl.number("odometer_rate_hz", positive=True)
+    stops = []
+    node = tl.values.get("stops")
+    has_stops = isinstance(node, Items) and len(node.values) > 0
+    if tl.has("stops") and not has_stops:
+        tl.take("stops", None, kind=list)  # stops: [] or null: none (anything else is rejected here)
+    for item in (tl.sections("stops") if has_stops else ()):
+        frac = item.number("at_fraction")
+        if not 0.0 < frac < 1.0:
+            raise item.error("at_fraction", f"must lie strictly between 0 and 1, got {frac}")
+        if stops and not frac > stops[-1].at_fraction:
+            raise item.error("at_fraction", "the stops must be listed in increasing at_fraction")
+        stops.append(SimStop(frac, item.number("duration_s", positive=True)))
+        item.finish()
     tl.finish()
 
     hp = root.section("hand_pull")
@@ -189,6 +222,7 @@ def _parse(root: Section) -> SimConfig:
         mount_heading_sigma_rad=od.number("mount_heading_sigma_deg", 0.0, minimum=0.0) * DEG_TO_RAD,
         lever_arm_b_m=np.array(od.vector("lever_arm_b_m", 3)),
         slips_s=tuple(slips),
+        calibration=_calibration(od),
     )
     od.finish()
 
@@ -227,4 +261,11 @@ def _parse(root: Section) -> SimConfig:
     return SimConfig(name, lat, lon, h, heading, pitch, tuple(pieces), still_start, still_end, speed,
                      imu_rate, odo_rate, osc_a, osc_hz, jerks, jerk_v, jerk_w, roll0, roll_drift, roll_wobble,
                      return_pass, imu, odometer, gnss, crs, marker_spacing, truth_spacing, declare, control_every, section_m,
-                     shocks)
+                     shocks, tuple(stops))
+
+
+def _calibration(od: Section) -> str:
+    mode = od.take("calibration", "stated", kind=str)
+    if mode not in CALIBRATIONS:
+        raise od.error("calibration", f"expected one of {', '.join(CALIBRATIONS)}, got {mode!r}")
+    return mode

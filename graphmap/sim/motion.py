@@ -2,7 +2,18 @@
 the synthesised IMU is exact physics that a strapdown integration reproduces.
 
 Pulled by hand: a mean speed with hand-over-hand oscillation and a few jerks
-(short speed surges), started and stopped with C2 ramps; still before and after.
+(short speed surges), started and stopped with C2 ramps; still before and after,
+and still during any intermediate stops.
+
+The speed is the product of a window and the hand-pull profile. The window is
+``up * down`` (the C2 smootherstep ramps at the start and end of the pull) times a
+notch ``1 - D_i U_i`` per intermediate stop, where ``D_i`` rises from 0 to 1 over
+the ramp before the stop and ``U_i`` falls from 1 to 0 over the ramp after it: the
+speed is exactly zero while the probe stands, and C2 everywhere; the acceleration is
+its exact derivative (product rule). The oscillation, the roll drift and the roll
+wobble run on the moving time ``tau(t) = integral of (1 - sum_i D_i U_i)``
+(closed form), so they pause during a stop: the roll rate is exactly zero there
+and a still IMU reads only the Earth's rate (plus its errors).
 """
 
 from __future__ import annotations
@@ -34,6 +45,62 @@ class PullProfile:
     roll_drift_rad: float = 0.0  # total roll change over the pull
     roll_wobble_rad: float = 0.0  # amplitude of a slow roll oscillation during the pull
     roll_wobble_hz: float = 0.05
+    # intermediate stops: (t_begin, t_end) on the run clock of the probe at rest; the
+    # speed ramps down over ramp_s before t_begin and up over ramp_s after t_end.
+    # ``duration_s`` is the moving time; the pull ends at t_start_s + duration_s + the stops.
+    stops_s: tuple[tuple[float, float], ...] = ()
+
+    @property
+    def stopped_s(self) -> float:
+        """Total time of the intermediate stops."""
+        return float(sum(b - a for a, b in self.stops_s))
+
+    @property
+    def end_s(self) -> float:
+        """When the pull ends (the probe comes to rest at the exit)."""
+        return self.t_start_s + self.duration_s + self.stopped_s
+
+    def __post_init__(self) -> None:
+        r = self.ramp_s
+        prev = self.t_start_s + r  # end of the start ramp
+        for a, b in self.stops_s:
+            if not b >= a:
+                raise ValueError(f"a stop ends before it begins: {a} .. {b} s")
+            if a - r < prev - 1e-9:
+                raise ValueError(f"the stop at {a:.2f} s overlaps the ramps of the pull start or of "
+                                 f"the previous stop (ramps {r:g} s): move it")
+            prev = b + r
+        if self.stops_s and prev > self.end_s - r + 1e-9:
+            raise ValueError(f"the stop ending at {self.stops_s[-1][1]:.2f} s overlaps the end of the pull: move it")
+
+
+def stop_windows(t_start_s: float, moving_duration_s: float,
+                 stops: tuple[tuple[float, float], ...]) -> tuple[tuple[float, float], ...]:
+    """Run-clock still windows of intermediate stops given as (fraction, duration): stop i
+    begins when the pull has moved for ``fraction`` of its moving time, i.e. at
+    t_start + fraction * moving_duration + the durations of the stops before it."""
+    out, waited = [], 0.0
+    for frac, dur in stops:
+        a = t_start_s + frac * moving_duration_s + waited
+        out.append((a, a + dur))
+        waited += dur
+    return tuple(out)
+
+
+def shift_past_stops(t_s: np.ndarray, t_start_s: float, moving_duration_s: float,
+                     stops: tuple[tuple[float, float], ...]) -> np.ndarray:
+    """Times on a pull without stops mapped to the same moving time on the pull with them."""
+    t = np.asarray(t_s, float)
+    out = t.copy()
+    for frac, dur in stops:
+        out = out + np.where(t >= t_start_s + frac * moving_duration_s, dur, 0.0)
+    return out
+
+
+def _integral_smootherstep(x: np.ndarray) -> np.ndarray:
+    """Integral of the smootherstep from 0 to x (clamped to [0, 1]): 2.5x^4 - 3x^5 + x^6."""
+    x = np.clip(x, 0.0, 1.0)
+    return x**4 * (2.5 - 3.0 * x + x**2)
 
 
 class Motion:
@@ -48,23 +115,50 @@ class Motion:
         travelled = _cumulative_simpson(t, v)
         self._scale = pull.length_m / travelled[-1]
         self._fine_t = t
+        self._fine_v = v  # unscaled speed on the fine grid (the Hermite slopes)
         self._fine_s = travelled * self._scale
 
     def _window(self, t):
+        """Speed window (ramps at the ends, a notch per stop) and its time derivative."""
         p = self.pull
+        r = p.ramp_s
         tau = t - p.t_start_s
-        up, dup = smootherstep(tau / p.ramp_s)
-        down, ddown = smootherstep((p.duration_s - tau) / p.ramp_s)
-        return up * down, (dup * down - up * ddown) / p.ramp_s
+        up, dup = smootherstep(tau / r)
+        down, ddown = smootherstep((p.duration_s + p.stopped_s - tau) / r)
+        w, dw = up * down, (dup * down - up * ddown) / r
+        for a, b in p.stops_s:
+            D, dD = smootherstep((t - (a - r)) / r)
+            U, dU = smootherstep((b + r - t) / r)
+            notch, dnotch = 1.0 - D * U, -(dD * U - D * dU) / r
+            w, dw = w * notch, dw * notch + w * dnotch
+        return w, dw
+
+    def moving_time(self, t):
+        """tau(t): time spent moving since the pull start (stops excluded), and d tau/dt
+        (0 while stopped, 1 away from the stops)."""
+        p = self.pull
+        r = p.ramp_s
+        t = np.asarray(t, float)
+        tau = t - p.t_start_s
+        rate = 1.0
+        for a, b in p.stops_s:
+            D, _ = smootherstep((t - (a - r)) / r)
+            U, _ = smootherstep((b + r - t) / r)
+            lost = (r * _integral_smootherstep((t - (a - r)) / r) + np.clip(t - a, 0.0, b - a)
+                    + r * (0.5 - _integral_smootherstep((b + r - t) / r)))
+            tau = tau - lost
+            rate = rate - D * U
+        return tau, rate
 
     def _raw_speed(self, t):
         """Unscaled speed and acceleration."""
         p = self.pull
         w, dw = self._window(t)
+        tau, dtau = self.moving_time(t)
         om = 2 * np.pi * p.oscillation_hz
-        arg = om * (t - p.t_start_s) + p.oscillation_phase_rad
+        arg = om * tau + p.oscillation_phase_rad
         m = 1.0 + p.oscillation_amplitude * np.sin(arg)
-        dm = p.oscillation_amplitude * om * np.cos(arg)
+        dm = p.oscillation_amplitude * om * dtau * np.cos(arg)
         base = p.length_m / p.duration_s
         v = base * w * m
         a = base * (dw * m + w * dm)
@@ -93,8 +187,7 @@ class Motion:
         i = np.clip(np.searchsorted(ft, t, side="right") - 1, 0, len(ft) - 2)
         h = ft[i + 1] - ft[i]
         x = (t - ft[i]) / h
-        v0, _ = self._raw_speed(ft[i])
-        v1, _ = self._raw_speed(ft[i + 1])
+        v0, v1 = self._fine_v[i], self._fine_v[i + 1]
         s = ((2 * x**3 - 3 * x**2 + 1) * fs[i] + (x**3 - 2 * x**2 + x) * h * v0 * self._scale
              + (-2 * x**3 + 3 * x**2) * fs[i + 1] + (x**3 - x**2) * h * v1 * self._scale)
         return s, v, a
@@ -105,22 +198,31 @@ class Motion:
         return np.interp(s_m, self._fine_s[moving], self._fine_t[moving])
 
     def roll(self, t_s) -> tuple[np.ndarray, np.ndarray]:
-        """Roll angle and its rate."""
+        """Roll angle and its rate (both on the moving time: constant during a stop)."""
         p = self.pull
         t = np.asarray(t_s, float)
-        S, dS = smootherstep((t - p.t_start_s) / p.duration_s)
+        tau, dtau = self.moving_time(t)
+        S, dS = smootherstep(tau / p.duration_s)
         w, dw = self._window(t)
         om = 2 * np.pi * p.roll_wobble_hz
-        arg = om * (t - p.t_start_s)
+        arg = om * tau
         roll = p.roll_start_rad + p.roll_drift_rad * S + p.roll_wobble_rad * w * np.sin(arg)
-        rate = (p.roll_drift_rad * dS / p.duration_s
-                + p.roll_wobble_rad * (dw * np.sin(arg) + w * om * np.cos(arg)))
+        rate = (p.roll_drift_rad * dS * dtau / p.duration_s
+                + p.roll_wobble_rad * (dw * np.sin(arg) + w * om * dtau * np.cos(arg)))
         return roll, rate
 
-    def min_pull_speed_m_per_s(self) -> float:
-        """Smallest speed away from the start/stop ramps (checks the profile never reverses)."""
+    def still_windows(self) -> tuple[tuple[float, float], ...]:
+        """Where the probe stands still: before the pull, each stop, after the pull."""
         p = self.pull
-        t = np.arange(p.t_start_s + p.ramp_s, p.t_start_s + p.duration_s - p.ramp_s, 0.01)
+        return ((0.0, p.t_start_s),) + tuple(p.stops_s) + ((p.end_s, self.t_end_s),)
+
+    def min_pull_speed_m_per_s(self) -> float:
+        """Smallest speed away from the start/stop ramps and the stops (checks the
+        profile never reverses or nearly stops while it should move)."""
+        p = self.pull
+        t = np.arange(p.t_start_s + p.ramp_s, p.end_s - p.ramp_s, 0.01)
+        for a, b in p.stops_s:
+            t = t[(t < a - p.ramp_s) | (t > b + p.ramp_s)]
         return float(np.min(self.chainage(t)[1])) if len(t) else 0.0
 
 

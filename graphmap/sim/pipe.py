@@ -44,6 +44,7 @@ class PipeGeometry:
     _s_knots: np.ndarray = field(init=False, repr=False, compare=False)
     _grid_s: np.ndarray = field(init=False, repr=False, compare=False)
     _grid_p: np.ndarray = field(init=False, repr=False, compare=False)
+    _grid_d: np.ndarray = field(init=False, repr=False, compare=False)  # tangents at _grid_s
 
     def __post_init__(self) -> None:
         lengths = np.array([p.length_m for p in self.pieces], float)
@@ -60,27 +61,34 @@ class PipeGeometry:
         p = np.vstack([np.zeros(3), np.cumsum(inc, axis=0)]) + np.asarray(self.start_n_m, float)
         object.__setattr__(self, "_grid_s", s)
         object.__setattr__(self, "_grid_p", p)
+        object.__setattr__(self, "_grid_d", d)
 
     @property
     def length_m(self) -> float:
         return float(sum(p.length_m for p in self.pieces))
 
     def angles(self, s_m) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(heading, pitch, d heading/ds, d pitch/ds) at chainages s."""
+        """(heading, pitch, d heading/ds, d pitch/ds) at chainages s.
+
+        Each sample is evaluated on its own piece only (O(samples), not O(samples x
+        pieces)); the angles at the start of each piece are the running sums of the
+        earlier pieces' changes, accumulated in piece order."""
         s = np.clip(np.asarray(s_m, float), 0.0, self.length_m)
-        heading = np.full(s.shape, self.initial_heading_rad)
-        pitch = np.full(s.shape, self.initial_pitch_rad)
-        dheading = np.zeros(s.shape)
-        dpitch = np.zeros(s.shape)
-        for k, piece in enumerate(self.pieces):
-            s0 = self._s_knots[k]
-            S, dS = smootherstep((s - s0) / piece.length_m)
-            heading += piece.turn_rad * S
-            pitch += piece.climb_rad * S
-            inside = (s >= s0) & (s <= s0 + piece.length_m)
-            dheading += np.where(inside, piece.turn_rad * dS / piece.length_m, 0.0)
-            dpitch += np.where(inside, piece.climb_rad * dS / piece.length_m, 0.0)
-        return heading, pitch, dheading, dpitch
+        n = len(self.pieces)
+        turn = np.array([q.turn_rad for q in self.pieces])
+        climb = np.array([q.climb_rad for q in self.pieces])
+        length = np.array([q.length_m for q in self.pieces])
+        h0 = np.empty(n)
+        p0 = np.empty(n)
+        h, p = float(self.initial_heading_rad), float(self.initial_pitch_rad)
+        for k in range(n):
+            h0[k], p0[k] = h, p
+            h, p = h + turn[k], p + climb[k]
+        k = np.clip(np.searchsorted(self._s_knots, s, side="right") - 1, 0, n - 1)
+        S, dS = smootherstep((s - self._s_knots[k]) / length[k])
+        heading = h0[k] + turn[k] * S
+        pitch = p0[k] + climb[k] * S
+        return heading, pitch, turn[k] * dS / length[k], climb[k] * dS / length[k]
 
     def tangent(self, s_m) -> np.ndarray:
         heading, pitch, _, _ = self.angles(s_m)
@@ -101,7 +109,7 @@ class PipeGeometry:
         i = np.clip(np.searchsorted(gs, s, side="right") - 1, 0, len(gs) - 2)
         h = gs[i + 1] - gs[i]
         x = ((s - gs[i]) / h)[:, None]
-        d0, d1 = self.tangent(gs[i]), self.tangent(gs[i + 1])
+        d0, d1 = self._grid_d[i], self._grid_d[i + 1]
         h = h[:, None]
         h00 = 2 * x**3 - 3 * x**2 + 1
         h10 = x**3 - 2 * x**2 + x

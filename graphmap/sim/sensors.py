@@ -40,10 +40,12 @@ def gauss_markov(n: int, dt_s: float, sigma: float, tau_s: float, rng: np.random
     w = rng.normal(0.0, sigma * np.sqrt(1.0 - phi**2), (n, 3))
     w[0] = rng.normal(0.0, sigma, 3)
     out = np.empty((n, 3))
-    acc = np.zeros(3)
-    for k in range(n):  # a linear recursion; n is at most a few 1e5
-        acc = phi * acc + w[k]
-        out[k] = acc
+    for j in range(3):  # a linear recursion, on Python floats (same IEEE arithmetic, ~50x faster)
+        acc, col = 0.0, []
+        for x in w[:, j].tolist():
+            acc = phi * acc + x
+            col.append(acc)
+        out[:, j] = col
     return out
 
 

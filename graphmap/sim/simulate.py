@@ -4,6 +4,7 @@ thesis Chapter 6 by default (configs/thesis_w_pipe.yaml)."""
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -13,9 +14,9 @@ from graphmap.config import (RUN_FORMAT, GnssConfig, ImuModel, OdometerModel, Ou
 from graphmap.geodesy import LocalFrame, enu_to_ned, euler_from_R_nb
 from graphmap.rundata import (GnssFix, ImuData, Markers, OdometerData, Run, SimulationTruth, TruthCentreline,
                               TruthTrajectory)
-from graphmap.sim.config import SimConfig, SimImuErrors
+from graphmap.sim.config import CALIBRATIONS, UNCALIBRATED_K_RANGE, SimConfig, SimImuErrors, SimOdometer
 from graphmap.sim.kinematics import TrueStates, exact_imu, true_states
-from graphmap.sim.motion import Motion, PullProfile
+from graphmap.sim.motion import Motion, PullProfile, shift_past_stops, stop_windows
 from graphmap.sim.pipe import PipeGeometry
 from graphmap.sim.sensors import ImuErrorDraw, corrupt_imu, draw_imu_errors, odometer_counts, wheel_speed_o
 
@@ -31,15 +32,16 @@ class SimResult:
 def simulate(cfg: SimConfig, seed: int = 0, ideal: bool = False) -> SimResult:
     """Simulate the configured experiment. ``ideal`` turns every sensor error off
     (biases, noise, scale factors, misalignment, odometer scale and mount error,
-    slips, GNSS noise); pulse quantisation remains, it is how an odometer works."""
+    slips, GNSS noise); pulse quantisation remains, it is how an odometer works.
+    The stops (timeline.stops) remain too: they are motion, not an error. What
+    run.yaml states as the odometer calibration: see ``odometer_scale_errors``."""
     rng = np.random.default_rng(seed)
     frame = LocalFrame(cfg.site_lat_deg, cfg.site_lon_deg, cfg.site_h_m)
     pipe = PipeGeometry(np.zeros(3), cfg.initial_heading_rad, cfg.initial_pitch_rad, cfg.pieces)
     imu_errors = _ideal_imu(cfg.imu) if ideal else cfg.imu
     draw = draw_imu_errors(imu_errors, rng)
     od = cfg.odometer
-    k_cal = 0.0 if ideal else od.calibrated_scale_error
-    k_true = k_cal + (0.0 if ideal else rng.normal(0.0, od.scale_error_residual_sigma))
+    k_cal, k_true = odometer_scale_errors(od, rng, ideal)
     mount_pitch = 0.0 if ideal else rng.normal(0.0, od.mount_pitch_sigma_rad)
     mount_heading = 0.0 if ideal else rng.normal(0.0, od.mount_heading_sigma_rad)
     common = _Common(cfg, frame, imu_errors, draw, k_cal, k_true, mount_pitch, mount_heading, ideal)
@@ -51,6 +53,32 @@ def simulate(cfg: SimConfig, seed: int = 0, ideal: bool = False) -> SimResult:
         backward, _ = _pass(common, pipe.reversed(), t_end, (), f"{cfg.name}-b-to-a", rng,
                             pipe.length_m - joints_m[::-1])
     return SimResult(forward, backward)
+
+
+def odometer_scale_errors(od: SimOdometer, rng: np.random.Generator, ideal: bool = False) -> tuple[float, float]:
+    """(k stated in run.yaml, true k). One normal draw from ``rng`` in every mode (ideal:
+    none), so a seed's other errors do not depend on the mode.
+
+    - ``stated``: run.yaml states calibrated_scale_error; true k = that + N(0, residual sigma).
+    - ``uncalibrated``: run.yaml states 0; true k = +-U(2 %, 4 %), sign and magnitude from
+      the one standard normal z (sign(z), and 2 Phi(|z|) - 1 is uniform on [0, 1]).
+    - ``scale_error_offset`` set: run.yaml states true k - offset exactly (either mode).
+    - ideal: true k = 0 (and run.yaml 0, or -offset when an offset is set)."""
+    if od.calibration not in CALIBRATIONS:
+        raise ValueError(f"odometer calibration must be one of {CALIBRATIONS}, got {od.calibration!r}")
+    if ideal:
+        k_stated, k_true = 0.0, 0.0
+    elif od.calibration == "stated":
+        k_stated = od.calibrated_scale_error
+        k_true = k_stated + rng.normal(0.0, od.scale_error_residual_sigma)
+    else:
+        z = float(rng.standard_normal())
+        lo, hi = UNCALIBRATED_K_RANGE
+        k_stated = 0.0
+        k_true = (1.0 if z >= 0 else -1.0) * (lo + (hi - lo) * math.erf(abs(z) / math.sqrt(2.0)))
+    if od.scale_error_offset is not None:
+        k_stated = k_true - od.scale_error_offset
+    return float(k_stated), float(k_true)
 
 
 @dataclass(frozen=True)
@@ -93,22 +121,30 @@ def _pass(c: _Common, pipe: PipeGeometry, t0_s: float, slips_s, name: str,
           rng: np.random.Generator, joints_m: np.ndarray | None = None) -> tuple[Run, float]:
     """One pass; ``joints_m``: chainages of the joints along this pass (joint shocks)."""
     cfg = c.cfg
-    duration = pipe.length_m / cfg.pull_speed_m_per_s
+    duration = pipe.length_m / cfg.pull_speed_m_per_s  # moving time; the stops add to it
+    stops = tuple((st.at_fraction, st.duration_s) for st in cfg.stops)
     n_jerks = int(round(cfg.jerks_per_minute * duration / 60.0))
-    t_pull = t0_s + cfg.still_start_s
+    phase = float(rng.uniform(0, 2 * np.pi))  # draw order as before the stops existed (a seed's run is unchanged)
+    jerks = np.sort(rng.uniform(cfg.still_start_s + 3, cfg.still_start_s + duration - 3, n_jerks))
     pull = PullProfile(
         t_start_s=cfg.still_start_s, duration_s=duration, length_m=pipe.length_m,
         oscillation_amplitude=cfg.oscillation_amplitude, oscillation_hz=cfg.oscillation_hz,
-        oscillation_phase_rad=float(rng.uniform(0, 2 * np.pi)),
-        jerk_times_s=tuple(np.sort(rng.uniform(cfg.still_start_s + 3, cfg.still_start_s + duration - 3, n_jerks))),
+        oscillation_phase_rad=phase,
+        jerk_times_s=tuple(shift_past_stops(jerks, cfg.still_start_s, duration, stops)),
         jerk_speed_m_per_s=cfg.jerk_speed_m_per_s, jerk_width_s=cfg.jerk_width_s,
         roll_start_rad=float(rng.normal(0.0, cfg.roll_start_sigma_rad)),
         roll_drift_rad=cfg.roll_drift_rad * float(rng.choice([-1.0, 1.0])),
-        roll_wobble_rad=cfg.roll_wobble_rad)
-    t_local_end = cfg.still_start_s + duration + cfg.still_end_s
+        roll_wobble_rad=cfg.roll_wobble_rad,
+        stops_s=stop_windows(cfg.still_start_s, duration, stops))
+    t_local_end = pull.end_s + cfg.still_end_s
     motion = Motion(pull, t_local_end)
     if motion.min_pull_speed_m_per_s() <= 0.02:
         raise ValueError("the hand-pull profile nearly stops the probe; reduce oscillation or jerks")
+    for a, b in slips_s:
+        for sa, sb in pull.stops_s:
+            if a - t0_s < sb + pull.ramp_s and b - t0_s > sa - pull.ramp_s:
+                log.warning("%s: the slip %.1f-%.1f s overlaps the stop %.1f-%.1f s (with its ramps); "
+                            "a slip is only seen while the probe moves", name, a, b, t0_s + sa, t0_s + sb)
 
     n_imu = int(np.floor(t_local_end * cfg.imu_rate_hz + 1e-9)) + 1
     t_imu_local = np.arange(n_imu) / cfg.imu_rate_hz
@@ -128,9 +164,10 @@ def _pass(c: _Common, pipe: PipeGeometry, t0_s: float, slips_s, name: str,
                              0.0 if c.ideal else cfg.odometer.velocity_noise_m_per_s,
                              tuple((a - t0_s, b - t0_s) for a, b in slips_s), rng)
 
-    still = ((t0_s, t_pull), (t_pull + duration, t0_s + t_local_end))
+    # entry, the intermediate stops, exit (the fixes are occupied in the first and last)
+    still = tuple((t0_s + a, t0_s + b) for a, b in motion.still_windows())
     gnss = (_fix(c, states, t_imu, "entry", 0.5 * (still[0][0] + still[0][1]), rng),
-            _fix(c, states, t_imu, "exit", 0.5 * (still[1][0] + still[1][1]), rng))
+            _fix(c, states, t_imu, "exit", 0.5 * (still[-1][0] + still[-1][1]), rng))
     if cfg.control_points_every_m:
         gnss = gnss + _control_points(c, pipe, motion, states, t_imu, t0_s, rng)
     run = Run(

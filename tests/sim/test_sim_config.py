@@ -32,8 +32,10 @@ def test_reference_config_reproduces_the_thesis_pipe():
     assert run.sim_truth.slips_s == ((96.0, 102.0),)
     assert run.imu.t_s[-1] == pytest.approx(160.0)
     assert np.median(np.diff(run.imu.t_s)) == pytest.approx(0.01)
-    # W in plan: the heading alternates between two values along the pipe
-    heading = np.degrees(run.truth_trajectory.rph_rad[:, 2])
+    # W in plan: the heading of travel alternates between two values along the pipe (the
+    # velocity's, not the IMU's: the mount misalignment tilts the IMU off the pipe as it rolls)
+    v = run.truth_trajectory.v_ned_m_per_s
+    heading = np.degrees(np.arctan2(v[:, 1], v[:, 0]))
     moving = (run.truth_trajectory.t_s > 31) & (run.truth_trajectory.t_s < 129)
     assert heading[moving].max() - heading[moving].min() == pytest.approx(30.0, abs=0.5)
 
