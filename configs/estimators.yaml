@@ -320,7 +320,7 @@ ekf:
   # is the count difference over this interval divided by its length.
   update_interval_s: 1.0
   # Covariance propagation interval. The nominal state is integrated at the IMU rate;
-  # the 15/17-state covariance is propagated at this lower rate with a second-order
+  # the 15-19-state covariance is propagated at this lower rate with a second-order
   # transition matrix. 0.1 s keeps the discretisation error of Phi = I + F dt + (F dt)^2
   # / 2 far below the process noise (F's largest entries are |f| ~ g coupling attitude
   # to velocity, g dt^3/6 ~ 2e-3) while cutting the matrix work 10x against the 100 Hz
@@ -348,6 +348,33 @@ ekf:
   # Prior sigma of the odometer mount pitch and heading (random constants, thesis 1
   # deg). Used by the tightly coupled variants only.
   mount_sigma_deg: 1.0
+  # Initial sigma of the odometer scale error k (measured = (1 + k) true), a state of
+  # the tightly coupled variants (ekf-tc, ekf-tc-robust, ekf-tc-robust-fb: a random
+  # constant starting at run.yaml's odometer.scale_error). None (default): run.yaml's
+  # odometer.scale_error_sigma when it states one, else 0.05 (5 %, weakly informative,
+  # the factor graph's default): a stated calibration is in the field a nominal
+  # metres_per_pulse, a worn tyre or another pipe's, a few per cent off, and the pass's
+  # two end fixes determine k. Same precedence as the factor graph's option. ekf-lc-
+  # scale applies run.yaml's k as known (the thesis' variant) and ekf-lc applies none.
+  scale_error_sigma: null
+  # Tightly coupled variants: carry the pulse quantisation as a state (the wheel
+  # distance turned but not yet counted at the latest odometer update; prior mpp/2,
+  # sigma mpp/sqrt(12)), so the counted distances of a pass add up to the wheel's within
+  # a pulse, and the speed's white noise is the wheel jitter alone (run.yaml
+  # odometer.velocity_noise_m_per_s white at the odometer's sample rate, as graphmap.sim
+  # and the factor graph take it) plus the IMU's share. False: the thesis' model, each 1
+  # s speed with independent noise velocity_noise_m_per_s; its along-track random walk
+  # (2 cm per update, 0.2 m over 100 s) then limits k to ~0.7 % on the 30 m reference
+  # pass (the factor graph's quantisation states: ~0.05 %).
+  odometer_quantisation_state: true
+  # ekf-tc-robust-fb: after the first forward-backward fusion, run both passes again
+  # with k starting from the fused estimate (the initial sigma unchanged, centred there:
+  # a 5 % prior moved by a few per cent is worth < 1 % of what the pass says about k).
+  # Each pass alone cannot see k before it reaches the far fix, so with a stale run.yaml
+  # k both carry an along-track error of k's error times the distance for most of the
+  # pull, and their linear fusion leaves part of it (measured, thesis W seed 5, run.yaml
+  # k 4 % low: 0.129 m max horizontal against 0.092 m with k exact).
+  scale_error_restart: true
   # First-order Gauss-Markov correlation time of both biases. None: run.yaml's
   # ``imu.bias_correlation_time_s`` (the thesis used 100 s).
   bias_correlation_time_s: null

@@ -186,8 +186,13 @@ def _guard(args, command: str, inputs):
 
 def _quality(est, prefix: str = "") -> bool:
     """Print the estimate's one-line verdict; True if it is FAIL."""
+    from graphmap.calibration import stated_calibration_check
+
     q = est.quality
     _progress(prefix + (q.line() if q is not None else "quality: not assessed"))
+    chk = stated_calibration_check(est.calibration)
+    if chk is not None and chk.stale:  # the operator's cue to update run.yaml
+        _progress(f"{prefix}{chk.summary()}; for the next pass with this wheel, run.yaml:\n{chk.run_yaml_lines}")
     return q is not None and q.verdict == "FAIL"
 
 

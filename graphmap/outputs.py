@@ -27,6 +27,7 @@ Units: metres, seconds, degrees (lat/lon). Heights are WGS84 ellipsoidal (the KM
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -37,10 +38,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from graphmap.calibration import stated_calibration_check
 from graphmap.evaluate import Centreline, Metrics, centreline, metrics, metrics_to_dict
 from graphmap.io import atomic_directory, atomic_write_text
 from graphmap.integrity import quality_to_dict
-from graphmap.results import Quality, TrajectoryEstimate
+from graphmap.results import OdometerCalibration, Quality, TrajectoryEstimate
 from graphmap.rundata import Run
 
 log = logging.getLogger(__name__)
@@ -183,9 +185,12 @@ def write_centreline_kml(path: str | Path, cl: Centreline, run_name: str = "") -
 
 
 # --- metrics.json, resolved configuration ------------------------------------------------
-def write_metrics_json(path: str | Path, m: Metrics | None, quality: Quality | None = None) -> Path:
-    """``{"quality": ..., <metrics_to_dict(m) when there is truth>}``."""
-    d = {"quality": None if quality is None else quality_to_dict(quality)}
+def write_metrics_json(path: str | Path, m: Metrics | None, quality: Quality | None = None,
+                       calibration: OdometerCalibration | None = None) -> Path:
+    """``{"quality": ..., "calibration_vs_run_yaml": ..., <metrics_to_dict(m) when there is truth>}``."""
+    chk = stated_calibration_check(calibration)
+    d = {"quality": None if quality is None else quality_to_dict(quality),
+         "calibration_vs_run_yaml": None if chk is None else dataclasses.asdict(chk)}
     if m is not None:
         d.update(metrics_to_dict(m))
     return atomic_write_text(path, json.dumps(d, indent=2, allow_nan=False) + "\n")
@@ -242,7 +247,7 @@ def write_method_outputs(out_dir: str | Path, run: Run, est: TrajectoryEstimate,
         write_centreline_csv(tmp / CENTRELINE_CSV, cl)
         write_centreline_geojson(tmp / CENTRELINE_GEOJSON, cl, name)
         write_centreline_kml(tmp / CENTRELINE_KML, cl, name)
-        write_metrics_json(tmp / METRICS_JSON, m, est.quality)
+        write_metrics_json(tmp / METRICS_JSON, m, est.quality, est.calibration)
         files.append(METRICS_JSON)
         write_resolved_config(tmp / RESOLVED_CONFIG, resolved_config)
         files.append(RESOLVED_CONFIG)

@@ -23,6 +23,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 import graphmap
+from graphmap.calibration import stated_calibration_check
 from graphmap.evaluate import (SLIP_WEIGHT_THRESHOLD, AxisStats, Centreline, ErrorSet, Metrics,
                                gnss_residuals, slip_intervals)
 from graphmap.results import TrajectoryEstimate
@@ -179,26 +180,43 @@ def _errors(m: Metrics) -> str:
 
 
 def _calibration(est: TrajectoryEstimate, m: Metrics | None) -> str:
+    """run.yaml's value (the prior and its sigma), the estimate +- sigma, their difference
+    in sigmas, the simulator's truth when known; a stale calibration is flagged with
+    the run.yaml lines to paste (``graphmap.calibration``)."""
     c = est.calibration
     if c is None:
         return "<p>This method does not estimate the odometer calibration.</p>"
     checks = {k.name: k for k in (m.calibration if m is not None else ())}
 
-    def row(label: str, name: str, value: float, sigma: float | None, scale: float, unit: str, d: int):
+    def row(label: str, name: str, stated: float | None, stated_sigma: float | None, value: float,
+            sigma: float | None, scale: float, unit: str, d: int):
         t = checks.get(name)
         truth = None if t is None else t.truth
         err = None if t is None else t.error
-        return [_e(label), _e(_f(value * scale, d) + unit),
-                _e("—" if sigma is None else _f(sigma * scale, d) + unit),
+        diff = (None if stated is None or sigma is None or not sigma > 0 else (value - stated) / sigma)
+        return [_e(label),
+                _e("—" if stated is None else _f(stated * scale, d) + unit
+                   + ("" if stated_sigma is None else " ± " + _f(stated_sigma * scale, d) + unit)),
+                _e(_f(value * scale, d) + unit), _e("—" if sigma is None else _f(sigma * scale, d) + unit),
+                _e("—" if diff is None else f"{diff:+.1f}"),
                 _e("—" if truth is None else _f(truth * scale, d) + unit),
                 _e("—" if err is None else _f(err * scale, d) + unit)]
 
     rows = [row("odometer scale error k (measured = (1+k)·true)", "odometer_scale_error",
-                c.scale_error, c.scale_error_sigma, 1.0, "", 5),
-            row("mount pitch", "mount_pitch_rad", c.mount_pitch_rad, c.mount_pitch_sigma_rad, RAD_TO_DEG, "°", 3),
-            row("mount heading", "mount_heading_rad", c.mount_heading_rad, c.mount_heading_sigma_rad,
+                c.stated_scale_error, c.stated_scale_error_sigma, c.scale_error, c.scale_error_sigma, 1.0, "", 5),
+            row("mount pitch", "mount_pitch_rad", None, None, c.mount_pitch_rad, c.mount_pitch_sigma_rad,
+                RAD_TO_DEG, "°", 3),
+            row("mount heading", "mount_heading_rad", None, None, c.mount_heading_rad, c.mount_heading_sigma_rad,
                 RAD_TO_DEG, "°", 3)]
-    return _table(["parameter", "estimate", "1σ", "truth (simulator)", "error"], rows)
+    out = [_table(["parameter", "run.yaml (prior ± 1σ)", "estimate", "1σ", "difference [σ]",
+                   "truth (simulator)", "error"], rows)]
+    chk = stated_calibration_check(c)
+    if chk is not None and chk.stale:
+        out.append(f'<p class="verdict warn">{_e(chk.summary())}: run.yaml&#39;s calibration is stale. '
+                   f"For the next pass with this wheel, paste into run.yaml:</p><pre>{_e(chk.run_yaml_lines)}</pre>")
+    elif chk is not None:
+        out.append(f"<p>{_e(chk.summary())}.</p>")
+    return "".join(out)
 
 
 _VERDICT_CLASS = {"PASS": "ok", "WARN": "warn", "FAIL": "bad"}

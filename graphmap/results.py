@@ -24,6 +24,8 @@ class OdometerCalibration:
     scale_error_sigma: float | None = None
     mount_pitch_sigma_rad: float | None = None
     mount_heading_sigma_rad: float | None = None
+    stated_scale_error: float | None = None  # run.yaml's k, the prior's mean (None: the method has no prior on k)
+    stated_scale_error_sigma: float | None = None  # the prior's sigma in force (run.yaml's or the default)
 
 
 @dataclass(frozen=True)

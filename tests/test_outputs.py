@@ -114,13 +114,14 @@ def test_write_method_outputs_writes_every_deliverable(tmp_path):
     assert not [p for p in tmp_path.iterdir() if p.name != "out"]  # no temporary left behind
 
 
-def test_metrics_json_without_truth_holds_only_the_quality_and_no_figures_when_off(tmp_path):
+def test_metrics_json_without_truth_holds_only_the_quality_and_calibration_check_and_no_figures_when_off(tmp_path):
     run = make_run(with_trajectory=False, with_truth_csv=False)
     out = write_method_outputs(tmp_path / "o", run, make_estimate(run), {}, figures=False)
     assert sorted(p.name for p in out.iterdir()) == sorted(
         ["centreline.csv", "centreline.geojson", "centreline.kml", "metrics.json", "resolved_config.yaml",
          "report.html"])
-    assert json.loads((out / "metrics.json").read_text()) == {"quality": None}  # this estimate has no verdict
+    # this estimate has no verdict, and no prior on k to check against
+    assert json.loads((out / "metrics.json").read_text()) == {"quality": None, "calibration_vs_run_yaml": None}
 
 
 def test_outputs_are_atomic_on_failure(tmp_path):

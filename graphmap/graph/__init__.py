@@ -148,7 +148,9 @@ def trajectory_from_solution(builder: GraphBuilder, graph, sol, o: GraphOptions,
     return TrajectoryEstimate(
         method=method, frame=builder.frame, t_s=t_out, p_n_m=p_out, v_n_m_per_s=v_out, R_nb=R_out,
         sigma_p_n_m=s_out,
-        calibration=OdometerCalibration(float(cal[0]), float(cal[1]), float(cal[2]), *cal_sigma),
+        calibration=OdometerCalibration(float(cal[0]), float(cal[1]), float(cal[2]), *cal_sigma,
+                                        stated_scale_error=float(builder.calibration_prior[0]),
+                                        stated_scale_error_sigma=float(builder.calibration_prior_sigma[0])),
         robust_weights=RobustWeights(t_mid, w),
         stationary_s=builder.stationary_s, runtime_s=time.perf_counter() - t_start, notes=tuple(notes),
         quality=quality)
