@@ -11,10 +11,15 @@ for ``method`` in ``METHODS``:
                       constraints; the odometer calibration is NOT applied.
 ``ekf-lc-scale``      the same with the odometer scale corrected by run.yaml's
                       ``odometer.scale_error`` (measured = (1 + k) true).
-``ekf-tc``            17 states: adds the odometer mount pitch and heading (random
+``ekf-tc``            18 states: adds the odometer mount pitch and heading (random
                       constants, 1 deg prior); the speed is along the odometer axis
                       ``x_o = R_bo e_x`` and the constraints are across it (thesis
-                      Eq. 5.53/5.54 with ``R_bo = Rz(heading) Ry(pitch)``); calibrated scale.
+                      Eq. 5.53/5.54 with ``R_bo = Rz(heading) Ry(pitch)``); and the
+                      odometer scale error k (random constant starting at run.yaml's
+                      ``odometer.scale_error``, initial sigma
+                      ``EkfOptions.scale_error_prior_sigma``: run.yaml's
+                      ``odometer.scale_error_sigma``, else 5 %), the speed divided by
+                      (1 + k_est) and the remaining dk a state (``model.odometer_model``).
 ``ekf-tc-robust``     ``ekf-tc`` with IGG weights on the odometer speed (Eq. 5.21,
                       k0 = 3.5, k1 = 8); ``RobustWeights`` holds the weight of each update.
 ``ekf-tc-robust-fb``  forward and backward ``ekf-tc-robust`` passes, each using both
@@ -34,8 +39,8 @@ Earth-fixed ENU frame only at output; closed-loop error-state EKF
 (``model``, ``kalman``), nominal state at the IMU rate, covariance propagated at
 10 Hz, updates at 1 s. Output: the IMU position at every IMU epoch from the end of
 the first still window, ``sigma_p_n_m`` from the covariance (held from the latest
-0.1 s covariance epoch), calibration (tc variants: run.yaml's k, estimated mount
-angles), robust weights (robust variants), the still windows, the runtime.
+0.1 s covariance epoch), calibration (tc variants: the estimated k and mount
+angles with their sigmas), robust weights (robust variants), the still windows, the runtime.
 """
 
 from __future__ import annotations
@@ -74,9 +79,9 @@ class _Variant:
 _VARIANTS = {
     "ekf-lc": _Variant(model.N_NAV, False, False, False),
     "ekf-lc-scale": _Variant(model.N_NAV, True, False, False),
-    "ekf-tc": _Variant(model.N_MOUNT, True, False, False),
-    "ekf-tc-robust": _Variant(model.N_MOUNT, True, True, False),
-    "ekf-tc-robust-fb": _Variant(model.N_MOUNT, True, True, True),
+    "ekf-tc": _Variant(model.N_SCALE, True, False, False),
+    "ekf-tc-robust": _Variant(model.N_SCALE, True, True, False),
+    "ekf-tc-robust-fb": _Variant(model.N_SCALE, True, True, True),
 }
 
 
@@ -86,6 +91,8 @@ def estimate(run: Run, method: str, options: EkfOptions | None = None) -> Trajec
         raise ValueError(f"unknown EKF method {method!r}; choose one of {', '.join(METHODS)}")
     options = options or EkfOptions()
     variant = _VARIANTS[method]
+    if variant.n_states > model.N_MOUNT and options.odometer_quantisation_state:
+        variant = dataclasses.replace(variant, n_states=model.N_QUANT)
     t0 = time.perf_counter()
     frame = alignment.run_frame(run)
     align = alignment.coarse_alignment(run, frame)
@@ -96,14 +103,15 @@ def estimate(run: Run, method: str, options: EkfOptions | None = None) -> Trajec
     notes = [f"heading seeded from the entry->exit geometry: "
              f"{np.degrees(euler_from_R_nb(align.R_nb)[2]):.2f} deg"]
     if variant.forward_backward:
-        start, gyro_bias, accel_bias = _backward_start(run, frame, align, windows)
-        gnss = tuple(dataclasses.replace(g, t_apply_s=start.t_s if g.name == "exit" else -align.t_s)
-                     for g in setup.gnss)
-        backward = filters.unreverse_output(filters.run_filter(
-            filters.reverse_setup(setup, start, gyro_bias, accel_bias, gnss)))
-        out, P = filters.combine(out, backward)
-        notes.append("forward-backward: two-filter (Fraser-Potter) fusion of attitude, position and mount "
-                     "(jointly) and velocity")
+        out, P = _forward_backward(run, frame, align, windows, setup, out)
+        if variant.n_states > model.N_MOUNT and options.scale_error_restart:
+            k_first = float(out.scale_error)
+            setup = dataclasses.replace(setup, scale_error=k_first)
+            out, P = _forward_backward(run, frame, align, windows, setup, filters.run_filter(setup))
+            notes.append(f"odometer scale error: both passes run again from the first fusion's k = "
+                         f"{100 * k_first:+.2f} % (run.yaml: {100 * run.config.odometer.scale_error:+.2f} %)")
+        notes.append("forward-backward: two-filter (Fraser-Potter) fusion of attitude, position, mount "
+                     "and odometer scale error (jointly) and velocity")
     runtime = time.perf_counter() - t0
     log.info("%s: %d epochs in %.2f s", method, len(out.t_s), runtime)
     est = _to_estimate(method, frame, out, P, run, variant, windows, runtime, tuple(notes))
@@ -138,7 +146,8 @@ def _gnss_updates(run: Run, frame: LocalFrame, windows, options: EkfOptions,
     return tuple(updates)
 
 
-def _initial_covariance(n_states: int, options: EkfOptions, heading_sigma_rad: float) -> np.ndarray:
+def _initial_covariance(n_states: int, options: EkfOptions, heading_sigma_rad: float,
+                        scale_error_sigma: float = 0.0, metres_per_pulse: float = 0.0) -> np.ndarray:
     """Thesis Section 6.2.3 P0 (attitude in NED: north/east tilt, down = heading)."""
     sig = np.zeros(n_states)
     sig[0:2] = options.initial_level_sigma_rad
@@ -149,6 +158,10 @@ def _initial_covariance(n_states: int, options: EkfOptions, heading_sigma_rad: f
     sig[model.BG] = options.gyro_bias_sigma_rad_per_s
     if n_states > model.N_NAV:
         sig[model.MOUNT] = options.mount_sigma_rad
+    if n_states > model.N_MOUNT:
+        sig[model.SCALE] = scale_error_sigma
+    if n_states > model.N_SCALE:
+        sig[model.QUANT] = metres_per_pulse / np.sqrt(12.0)
     return np.diag(sig**2)
 
 
@@ -178,7 +191,8 @@ def _forward_setup(run: Run, frame: LocalFrame, align: alignment.Alignment, wind
     tau = options.bias_correlation_time_s or cfg.imu.bias_correlation_time_s
     heading_sigma = options.initial_heading_sigma_rad or align.heading_sigma_rad
     k = cfg.odometer.scale_error if variant.apply_scale else 0.0
-    distance = run.odometer.count.astype(float) * cfg.odometer.metres_per_pulse / (1.0 + k)
+    k_sigma = options.scale_error_prior_sigma(cfg.odometer.scale_error_sigma)
+    distance = run.odometer.count.astype(float) * cfg.odometer.metres_per_pulse
     margin = options.zupt_still_margin_s
     zupt = tuple((a + margin, b - margin) for a, b in windows if b - a > 2 * margin)
     q = model.process_noise_psd(cfg.imu.gyro_noise_rad_per_s_rthz, cfg.imu.accel_noise_m_per_s2_rthz,
@@ -190,9 +204,23 @@ def _forward_setup(run: Run, frame: LocalFrame, align: alignment.Alignment, wind
         gnss=_gnss_updates(run, frame, windows, options, align.t_s),
         start=start, gyro_bias_b_rad_per_s=np.asarray(align.gyro_bias_b_rad_per_s, float),
         accel_bias_b_m_per_s2=_still_accel_bias(run, windows[0], start),
-        P0=_initial_covariance(variant.n_states, options, heading_sigma), n_states=variant.n_states,
+        P0=_initial_covariance(variant.n_states, options, heading_sigma, k_sigma, cfg.odometer.metres_per_pulse),
+        n_states=variant.n_states,
         robust=variant.robust, odo_lever_b_m=cfg.odometer.lever_arm_b_m, gnss_lever_b_m=cfg.gnss.lever_arm_b_m,
-        q_psd=q, bias_tau_s=tau, odo_noise_m_per_s=cfg.odometer.velocity_noise_m_per_s, options=options)
+        q_psd=q, bias_tau_s=tau, odo_noise_m_per_s=cfg.odometer.velocity_noise_m_per_s, options=options,
+        scale_error=k, metres_per_pulse=cfg.odometer.metres_per_pulse,
+        odo_jitter_var_m2_per_s=cfg.odometer.velocity_noise_m_per_s**2 * float(np.median(np.diff(run.odometer.t_s))))
+
+
+def _forward_backward(run: Run, frame: LocalFrame, align: alignment.Alignment, windows,
+                      setup: filters.FilterSetup, forward: filters.FilterOutput):
+    """The backward pass of ``setup`` and its fusion with ``forward``."""
+    start, gyro_bias, accel_bias = _backward_start(run, frame, align, windows)
+    gnss = tuple(dataclasses.replace(g, t_apply_s=start.t_s if g.name == "exit" else -align.t_s)
+                 for g in setup.gnss)
+    backward = filters.unreverse_output(filters.run_filter(
+        filters.reverse_setup(setup, start, gyro_bias, accel_bias, gnss)))
+    return filters.combine(forward, backward)
 
 
 def _backward_start(run: Run, frame: LocalFrame, align: alignment.Alignment,
@@ -228,8 +256,9 @@ def _to_estimate(method: str, frame: LocalFrame, out: filters.FilterOutput, P: n
     sigma = np.sqrt(np.clip(np.diagonal(P_pos, axis1=-2, axis2=-1), 0.0, None))
     calibration = None
     if variant.n_states > model.N_NAV:
-        calibration = OdometerCalibration(run.config.odometer.scale_error, float(out.mount_rad[0]),
-                                          float(out.mount_rad[1]), None, float(out.mount_sigma_rad[0]),
+        k_sigma = float(out.scale_error_sigma) if variant.n_states > model.N_MOUNT else None
+        calibration = OdometerCalibration(float(out.scale_error), float(out.mount_rad[0]),
+                                          float(out.mount_rad[1]), k_sigma, float(out.mount_sigma_rad[0]),
                                           float(out.mount_sigma_rad[1]))
     weights = RobustWeights(out.odo_t_s.copy(), out.odo_weight.copy()) if variant.robust else None
     return TrajectoryEstimate(method, frame, out.t_s.copy(), p_n, v_n, R_nb, sigma, calibration, weights,

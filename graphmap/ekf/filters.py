@@ -27,7 +27,7 @@ correlations: a pass's heading and mount errors show up in its position with a
 lever that grows with the distance from its starting fix, and the fusion solves
 for them (fusing the mount took the simulated runs' height max from 0.08-0.15 m
 to 0.03-0.07 m). Velocity is fused on its own: on the simulated MEMS IMU
-(scale-factor and misalignment errors the 15/17 states do not model) the passes'
+(scale-factor and misalignment errors the 15-19 states do not model) the passes'
 vertical velocities are 3x over-confident, and fused jointly their disagreement
 leaked into height (6-15 cm RMS instead of 2-4 cm). Approximations: the two passes share the bias priors and the coarse
 heading seed (counted twice), and the fusion is linear about the forward pass.
@@ -43,7 +43,7 @@ import numpy as np
 from graphmap.ekf import kalman, model
 from graphmap.ekf.mechanisation import (EarthModel, NavBlock, NavState, gravity_ned, matrix_to_rotvec,
                                         propagate, radii_of_curvature_m, rotvec_to_matrix)
-from graphmap.ekf.model import ATT, BA, BG, MOUNT, POS, VEL
+from graphmap.ekf.model import ATT, BA, BG, MOUNT, POS, QUANT, SCALE, VEL
 from graphmap.ekf.options import EkfOptions
 
 log = logging.getLogger(__name__)
@@ -74,7 +74,7 @@ class FilterSetup:
     omega_b_rad_per_s: np.ndarray  # (N, 3) raw readings (biases are estimated)
     f_b_m_per_s2: np.ndarray  # (N, 3)
     odo_t_s: np.ndarray  # (M,) increasing
-    odo_distance_m: np.ndarray  # (M,) wheel distance, scale-corrected as the method says
+    odo_distance_m: np.ndarray  # (M,) wheel distance as counted (count x metres_per_pulse)
     speed_sign: float  # +1 forward; -1 backward (the probe moves along -x in reversed time)
     zupt_windows_s: tuple[tuple[float, float], ...]  # where ZUPTs replace odometer updates
     gnss: tuple[GnssUpdate, ...]
@@ -82,7 +82,7 @@ class FilterSetup:
     gyro_bias_b_rad_per_s: np.ndarray
     accel_bias_b_m_per_s2: np.ndarray
     P0: np.ndarray
-    n_states: int  # 15 (loosely coupled) or 17 (mount pitch and heading)
+    n_states: int  # 15 (loosely coupled), 17 (+ mount), 18 (+ scale error), 19 (+ quantisation)
     robust: bool
     odo_lever_b_m: np.ndarray
     gnss_lever_b_m: np.ndarray
@@ -91,6 +91,10 @@ class FilterSetup:
     odo_noise_m_per_s: float
     options: EkfOptions
     earth: EarthModel = EarthModel()
+    scale_error: float = 0.0  # k the odometer speed is divided by (1 + k): fixed, or the
+    #                           scale state's initial nominal value (n_states 18, 19)
+    metres_per_pulse: float = 0.0  # pulse length (the quantisation state, n_states 19)
+    odo_jitter_var_m2_per_s: float = 0.0  # white wheel-distance noise density^2 (n_states 19)
 
 
 @dataclass(frozen=True)
@@ -114,6 +118,9 @@ class FilterOutput:
     mount_sigma_rad: np.ndarray  # (2,)
     gyro_bias_b_rad_per_s: np.ndarray  # final
     accel_bias_b_m_per_s2: np.ndarray  # final
+    scale_hist: np.ndarray  # (C,) nominal odometer scale error k at the covariance epochs
+    scale_error: float  # final k
+    scale_error_sigma: float  # its sigma (0 when k is not a state)
 
 
 # --- the mutable state of one pass --------------------------------------------------
@@ -124,6 +131,8 @@ class _State:
     b_g: np.ndarray
     mount: np.ndarray
     P: np.ndarray
+    scale: float = 0.0  # nominal odometer scale error k (a state with n_states 18, 19)
+    quant: float = 0.0  # nominal uncounted wheel distance at the latest odometer update [m]
     rejected_streak: int = 0  # consecutive odometer updates the IGG weighting rejected
 
     def correct(self, dx: np.ndarray) -> None:
@@ -138,6 +147,19 @@ class _State:
         self.b_g = self.b_g + dx[BG]
         if len(dx) > model.N_NAV:
             self.mount = self.mount + dx[MOUNT]
+        if len(dx) > model.N_MOUNT:
+            self.scale = self.scale + float(dx[SCALE])
+        if len(dx) > model.N_SCALE:
+            self.quant = self.quant + float(dx[QUANT])
+
+    def reset_quantisation(self, metres_per_pulse: float) -> None:
+        """Forget the uncounted fraction (the wheel moved with no odometer update in
+        between, e.g. into a still window): prior mean mpp/2, sigma mpp/sqrt(12)."""
+        if len(self.P) > model.N_SCALE:
+            self.quant = 0.5 * metres_per_pulse
+            self.P[QUANT, :] = 0.0
+            self.P[:, QUANT] = 0.0
+            self.P[QUANT, QUANT] = metres_per_pulse**2 / 12.0
 
 
 @dataclass
@@ -151,6 +173,7 @@ class _Recorder:
     cov_t: list = field(default_factory=list)
     P: list = field(default_factory=list)
     mount: list = field(default_factory=list)
+    scale: list = field(default_factory=list)
     odo_t: list = field(default_factory=list)
     odo_w: list = field(default_factory=list)
     odo_z: list = field(default_factory=list)
@@ -176,16 +199,19 @@ class _Recorder:
         self.cov_t.append(t_s)
         self.P.append(st.P.copy())
         self.mount.append(st.mount.copy())
+        self.scale.append(st.scale)
 
     def finish(self, st: _State) -> FilterOutput:
         n = len(st.P)
         mount_sigma = np.sqrt(np.diag(st.P)[MOUNT]) if n > model.N_NAV else np.zeros(2)
+        scale_sigma = float(np.sqrt(st.P[SCALE, SCALE])) if n > model.N_MOUNT else 0.0
         return FilterOutput(
             np.concatenate(self.t), np.concatenate(self.lat), np.concatenate(self.lon),
             np.concatenate(self.h), np.concatenate(self.v), np.concatenate(self.R),
             np.array(self.cov_t), np.array(self.P), np.array(self.mount), np.array(self.odo_t),
             np.array(self.odo_w),
-            np.array(self.odo_z).reshape(-1, 3), st.mount.copy(), mount_sigma, st.b_g.copy(), st.b_a.copy())
+            np.array(self.odo_z).reshape(-1, 3), st.mount.copy(), mount_sigma, st.b_g.copy(), st.b_a.copy(),
+            np.array(self.scale), float(st.scale), scale_sigma)
 
 
 # --- one pass --------------------------------------------------------------------------
@@ -197,7 +223,7 @@ def run_filter(setup: FilterSetup) -> FilterOutput:
     n_cov = max(int(round(setup.options.covariance_interval_s / dt)), 1)
     i = int(np.searchsorted(t, setup.start.t_s - 0.5 * dt))
     st = _State(setup.start, setup.accel_bias_b_m_per_s2.copy(), setup.gyro_bias_b_rad_per_s.copy(),
-                np.zeros(2), setup.P0.copy())
+                np.zeros(2), setup.P0.copy(), float(setup.scale_error), 0.5 * setup.metres_per_pulse)
     rec = _Recorder()
     pending = sorted(setup.gnss, key=lambda g: g.t_apply_s)
     pending = _apply_due_gnss(st, setup, pending, st.nav.t_s)
@@ -256,9 +282,11 @@ def _measure(st: _State, setup: FilterSetup, block: NavBlock, F_interval: np.nda
         h, H = model.zupt_model(st.nav.v_ned_m_per_s, setup.n_states)
         noise = np.full(3, setup.options.zupt_noise_m_per_s**2)
         upd = kalman.update(st.P, H, -h, noise)
+        st.reset_quantisation(setup.metres_per_pulse)
     else:
         upd = _odometer_update(st, setup, block, F_interval, rec)
         if upd is None:
+            st.reset_quantisation(setup.metres_per_pulse)
             return
     st.P = upd.P
     st.correct(upd.dx)
@@ -268,12 +296,20 @@ def _odometer_update(st: _State, setup: FilterSetup, block: NavBlock, F_interval
                      rec: _Recorder) -> kalman.Update | None:
     """Mean wheel speed over the interval (count difference / interval) against the
     mean predicted wheel-contact velocity in the odometer frame, plus the two
-    non-holonomic constraints; IGG-weighted for the robust variants."""
+    non-holonomic constraints; IGG-weighted for the robust variants.
+
+    With the quantisation state (n_states 19) the interval's end fraction q_end joins
+    the state (prior mpp/2, mpp^2/12, independent), the speed row holds
+    (q_start - q_end) / (T (1 + k)), its white noise is the wheel jitter alone
+    (density^2 / T) plus what the IMU's white noise puts into the interval-mean
+    velocity, and after the update q_start is marginalised out and q_end takes its
+    slot. The robust weighting standardises the speed residual by the sigma of all its
+    measurement errors (jitter and both quantisation terms), about the thesis' 0.021 m/s."""
     t_a, t_b = float(block.t_s[0] - (block.t_s[1] - block.t_s[0])), float(block.t_s[-1])
     if t_a < setup.odo_t_s[0] or t_b > setup.odo_t_s[-1]:
         return None
     d_a, d_b = np.interp([t_a, t_b], setup.odo_t_s, setup.odo_distance_m)
-    speed = setup.speed_sign * (d_b - d_a) / (t_b - t_a)
+    speed = setup.speed_sign * (d_b - d_a) / (t_b - t_a) / (1.0 + st.scale)
     z = np.array([speed, 0.0, 0.0])
 
     mount = tuple(st.mount) if setup.n_states > model.N_NAV else (0.0, 0.0)
@@ -284,20 +320,44 @@ def _odometer_update(st: _State, setup: FilterSetup, block: NavBlock, F_interval
     mid = len(block.t_s) // 2
     _, H = model.odometer_model(block.R_ned_b[mid], block.v_ned_m_per_s.mean(axis=0),
                                 block.omega_ib_b_rad_per_s.mean(axis=0), block.omega_in_ned_rad_per_s,
-                                setup.odo_lever_b_m, setup.n_states, mount, at_wheel)
+                                setup.odo_lever_b_m, setup.n_states, mount, at_wheel, st.scale, t_b - t_a)
+    n = setup.n_states
     # the measurement is the interval mean: relate the mid-interval error to the end's
-    H = H @ (np.eye(setup.n_states) - 0.5 * (t_b - t_a) * F_interval)
-    residual = z - predicted
+    H = H @ (np.eye(n) - 0.5 * (t_b - t_a) * F_interval)
     o = setup.options
     noise = np.array([setup.odo_noise_m_per_s**2, o.nhc_noise_m_per_s**2, o.nhc_noise_m_per_s**2])
+    P = st.P
+    noise_robust = noise
+    quantised = n > model.N_SCALE
+    if quantised:
+        T, mpp = t_b - t_a, setup.metres_per_pulse
+        c = 1.0 / (T * (1.0 + st.scale))
+        predicted = predicted.copy()
+        predicted[0] += c * (st.quant - 0.5 * mpp)  # q_start - q_end at their nominal values
+        H = np.column_stack([H, np.array([-c, 0.0, 0.0])])  # q_end's column
+        P = np.zeros((n + 1, n + 1))
+        P[:n, :n] = st.P
+        P[n, n] = mpp**2 / 12.0
+        q_acc, q_gyro = setup.q_psd[VEL][0], setup.q_psd[ATT][0]
+        g = 9.81
+        noise = noise.copy()
+        noise[0] = setup.odo_jitter_var_m2_per_s / T + q_acc * T / 3.0 + g**2 * q_gyro * T**3 / 20.0
+        noise_robust = noise.copy()
+        noise_robust[0] = noise[0] + c**2 * (st.P[QUANT, QUANT] + P[n, n])
+    residual = z - predicted
     weight = None
-    z_std = kalman.standardised_residuals(st.P, H, residual, noise)
+    z_std = kalman.standardised_residuals(P, H, residual, noise)
     if setup.robust:
-        weight = _igg_weights(st, o, residual, noise, z_std, wheel_turning=d_b > d_a)
+        weight = _igg_weights(st, o, residual, noise_robust, z_std, wheel_turning=d_b > d_a)
     rec.odo_t.append(0.5 * (t_a + t_b))
     rec.odo_w.append(1.0 if weight is None else float(weight[0]))
     rec.odo_z.append(z_std)
-    return kalman.update(st.P, H, residual, noise, weight)
+    upd = kalman.update(P, H, residual, noise, weight)
+    if not quantised:
+        return upd
+    keep = np.r_[0:QUANT, n]  # marginalise q_start; q_end takes its slot
+    st.quant = 0.5 * setup.metres_per_pulse  # q_end's nominal, corrected by dx[QUANT] in correct()
+    return kalman.Update(upd.dx[keep], upd.P[np.ix_(keep, keep)], upd.standardised_residual, upd.weight)
 
 
 def _igg_weights(st: _State, o: EkfOptions, residual: np.ndarray, noise: np.ndarray, z_std: np.ndarray,
@@ -359,7 +419,8 @@ def reverse_setup(setup: FilterSetup, start: NavState, gyro_bias_b_rad_per_s: np
         accel_bias_b_m_per_s2=accel_bias_b_m_per_s2, P0=setup.P0, n_states=setup.n_states,
         robust=setup.robust, odo_lever_b_m=setup.odo_lever_b_m, gnss_lever_b_m=setup.gnss_lever_b_m,
         q_psd=setup.q_psd, bias_tau_s=setup.bias_tau_s, odo_noise_m_per_s=setup.odo_noise_m_per_s,
-        options=setup.options, earth=setup.earth.reversed())
+        options=setup.options, earth=setup.earth.reversed(), scale_error=setup.scale_error,
+        metres_per_pulse=setup.metres_per_pulse, odo_jitter_var_m2_per_s=setup.odo_jitter_var_m2_per_s)
 
 
 def unreverse_output(out: FilterOutput) -> FilterOutput:
@@ -371,7 +432,8 @@ def unreverse_output(out: FilterOutput) -> FilterOutput:
         out.R_ned_b[::-1], -out.cov_t_s[::-1], (T[:, None] * out.P * T)[::-1], out.mount_hist_rad[::-1],
         -out.odo_t_s[::-1],
         out.odo_weight[::-1], out.odo_standardised_residual[::-1], out.mount_rad, out.mount_sigma_rad,
-        -out.gyro_bias_b_rad_per_s, out.accel_bias_b_m_per_s2)
+        -out.gyro_bias_b_rad_per_s, out.accel_bias_b_m_per_s2, out.scale_hist[::-1], out.scale_error,
+        out.scale_error_sigma)
 
 
 # --- combination -----------------------------------------------------------------------
@@ -397,7 +459,8 @@ def combine(forward: FilterOutput, backward: FilterOutput) -> tuple[FilterOutput
     with the smallest variance) and the fused error-state covariances at the forward
     epochs (K, n, n; only the fused blocks are updated)."""
     n = forward.P.shape[-1]
-    joint = np.concatenate([_JOINT, np.arange(model.N_NAV, n)])  # + mount pitch, heading
+    # + mount pitch, heading, scale error (not the quantisation: each pass's own bookkeeping)
+    joint = np.concatenate([_JOINT, np.arange(model.N_NAV, min(n, model.N_SCALE))])
     i_f = _cov_index(forward, forward.t_s)
     t_b = backward.t_s
     idx_c = np.clip(np.searchsorted(t_b, forward.t_s), 0, len(t_b) - 1)
@@ -407,7 +470,7 @@ def combine(forward: FilterOutput, backward: FilterOutput) -> tuple[FilterOutput
     P_f, P_b = forward.P[i_f], backward.P[i_b]
 
     # d = x_f - x_b, the difference of the two passes' error states (model.py signs:
-    # estimate - truth for attitude, velocity, position; truth - estimate for the mount)
+    # estimate - truth for attitude, velocity, position; truth - estimate for the mount and k)
     d = np.zeros((len(k_f), n))
     d[:, ATT] = matrix_to_rotvec(forward.R_ned_b[k_f] @ np.swapaxes(backward.R_ned_b[k_b], -1, -2))
     d[:, VEL] = forward.v_ned_m_per_s[k_f] - backward.v_ned_m_per_s[k_b]
@@ -418,6 +481,8 @@ def combine(forward: FilterOutput, backward: FilterOutput) -> tuple[FilterOutput
     d[:, 8] = -(h_f - backward.h_m[k_b])
     if n > model.N_NAV:
         d[:, MOUNT] = backward.mount_hist_rad[i_b] - forward.mount_hist_rad[i_f[k_f]]
+    if n > model.N_MOUNT:
+        d[:, SCALE] = backward.scale_hist[i_b] - forward.scale_hist[i_f[k_f]]
 
     x = np.zeros_like(d)
     P_s = P_f.copy()
@@ -441,7 +506,14 @@ def combine(forward: FilterOutput, backward: FilterOutput) -> tuple[FilterOutput
         best = int(np.argmin(var.sum(axis=1)))
         mount = forward.mount_hist_rad[i_f[k_f[best]]] + x[best, MOUNT]
         mount_sigma = np.sqrt(var[best])
+    scale, scale_sigma = forward.scale_error, forward.scale_error_sigma
+    if n > model.N_MOUNT and len(k_f):
+        var_k = P_s[k_f, SCALE, SCALE]
+        best = int(np.argmin(var_k))
+        scale = float(forward.scale_hist[i_f[k_f[best]]] + x[best, SCALE])
+        scale_sigma = float(np.sqrt(var_k[best]))
     fused = FilterOutput(forward.t_s, lat, lon, h, v, R, forward.t_s, P_s, forward.mount_hist_rad[i_f],
                          forward.odo_t_s, forward.odo_weight, forward.odo_standardised_residual, mount,
-                         mount_sigma, forward.gyro_bias_b_rad_per_s, forward.accel_bias_b_m_per_s2)
+                         mount_sigma, forward.gyro_bias_b_rad_per_s, forward.accel_bias_b_m_per_s2,
+                         forward.scale_hist[i_f], scale, scale_sigma)
     return fused, P_s

@@ -3,8 +3,8 @@
 Error state (Groves 2013, Section 14.2; thesis Eq. 5.26 and 5.52, here in the
 local-level NED frame rather than the thesis' ECEF)::
 
-    x = [psi (3), dv (3), dp (3), b_a (3), b_g (3) | mount_pitch, mount_heading]
-         0:3      3:6     6:9     9:12     12:15     15           16
+    x = [psi (3), dv (3), dp (3), b_a (3), b_g (3) | mount_pitch, mount_heading | dk | dq]
+         0:3      3:6     6:9     9:12     12:15     15           16              17   18
 
 ``psi``  attitude error, estimate minus truth: ``R_true = exp(-[psi x]) R_est``
          (to first order ``(I - [psi x]) R_est``, the thesis listing's correction);
@@ -17,6 +17,20 @@ local-level NED frame rather than the thesis' ECEF)::
 mount    odometer mount pitch and heading [rad], truth minus estimate
          (``R_bo = Rz(mount_heading) Ry(mount_pitch)``,
          ``graphmap.geodesy.R_bo_from_mount``).
+``dk``   odometer scale error, truth minus estimate (measured = (1 + k) true;
+         ``k_true = k_est + dk``). The tightly coupled variants carry it (18 states);
+         the odometer speed is corrected by the nominal k, ``z = z_raw / (1 + k_est)``,
+         and ``dk`` models what that correction leaves (``odometer_model``).
+``dq``   pulse quantisation: the wheel distance turned but not yet counted at the
+         latest odometer update, ``q = s_wheel - count x metres_per_pulse`` in
+         [0, mpp), truth minus estimate (prior mean mpp/2, sigma mpp / sqrt(12)).
+         An interval's counted distance is ``ds_wheel + q_start - q_end``; with
+         q_start a state, the counted distances of a pass sum to the wheel's
+         distance within one pulse instead of a random walk of independent speed
+         errors, which is what lets the end fixes determine k (the factor graph's
+         quantisation states, ``GraphOptions.odometer_quantisation``). At each
+         odometer update q_end joins the state, the update is made and q_start is
+         marginalised out (``graphmap.ekf.filters``).
 
 Measurement convention: a measurement z of the true state is modelled as
 ``z = h(nominal) + H x + noise``; the Kalman correction x then restores the truth
@@ -30,7 +44,7 @@ Eq. 14.64-14.72 for the local navigation frame)::
     dv'   = -[f_ned x] psi - [(2 omega_ie + omega_en) x] dv + F23 dp + R_ned_b b_a
     dp'   = dv
     b'    = -b / tau + w_b          (first-order Gauss-Markov)
-    mount' = 0                      (random constants)
+    mount' = 0, dk' = 0             (random constants)
 
 F12 is the transport-rate sensitivity to velocity (Groves Eq. 14.65, rows
 divided by the radii). F23 only keeps the vertical gravity gradient
@@ -51,8 +65,12 @@ POS = slice(6, 9)
 BA = slice(9, 12)
 BG = slice(12, 15)
 MOUNT = slice(15, 17)
+SCALE = 17
+QUANT = 18
 N_NAV = 15
 N_MOUNT = 17
+N_SCALE = 18
+N_QUANT = 19
 
 
 # --- system model ---------------------------------------------------------------
@@ -137,7 +155,8 @@ def wheel_velocity_b(R_ned_b: np.ndarray, v_ned: np.ndarray, omega_ib_b: np.ndar
 def odometer_model(R_ned_b: np.ndarray, v_ned: np.ndarray, omega_ib_b: np.ndarray,
                    omega_in_ned: np.ndarray, lever_b: np.ndarray, n_states: int,
                    mount_rad: tuple[float, float] = (0.0, 0.0),
-                   nhc_at_wheel: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                   nhc_at_wheel: bool = False, scale_error: float = 0.0,
+                   interval_s: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Predicted odometer measurement ``[v_odo, 0, 0]`` and its H (3 x n_states).
 
     Row 0, the odometer speed: the wheel-contact velocity (lever-arm compensated,
@@ -156,7 +175,19 @@ def odometer_model(R_ned_b: np.ndarray, v_ned: np.ndarray, omega_ib_b: np.ndarra
       whole wheel velocity is ``R_bo [v_odo, 0, 0]`` as in thesis Eq. 5.41-5.53.
 
     With ``n_states = 15`` (loosely coupled) the mount is fixed at ``mount_rad``
-    (zero: the body axes); with 17 the mount pitch and heading are states."""
+    (zero: the body axes); with 17 the mount pitch and heading are states.
+
+    With 18 states the odometer scale error is one too (``SCALE``). The measured speed
+    is ``(1 + k_true)`` times the wheel's forward speed; the filter divides it by
+    ``1 + scale_error`` (the nominal k), so the corrected speed is
+    ``h_0 (1 + k_true) / (1 + k_est) = h_0 (1 + dk / (1 + k_est))``: row 0's column is
+    ``h_0 / (1 + k_est)``, exact (the correction is linear in dk). The
+    non-holonomic rows do not see k (a zero velocity scaled is still zero).
+
+    With 19 states the pulse quantisation q at the start of the interval is one too
+    (``QUANT``): the speed is the counted distance over ``interval_s``, which holds
+    ``+q_start``, so row 0's column is ``1 / (interval_s (1 + k_est))`` (h excludes the
+    quantisation terms; the caller adds them, and q_end's column, the negative of it)."""
     R_bo, dR_dpitch, dR_dheading = mount_rotation(*mount_rad)
     u_b = wheel_velocity_b(R_ned_b, v_ned, omega_ib_b, omega_in_ned, lever_b)
     Ct = R_ned_b.T
@@ -171,6 +202,10 @@ def odometer_model(R_ned_b: np.ndarray, v_ned: np.ndarray, omega_ib_b: np.ndarra
         if n_states > N_NAV:
             H[:, 15] = dR_dpitch.T @ u_b
             H[:, 16] = dR_dheading.T @ u_b
+        if n_states > N_MOUNT:
+            H[0, SCALE] = h[0] / (1.0 + scale_error)
+        if n_states > N_SCALE:
+            H[0, QUANT] = 1.0 / (interval_s * (1.0 + scale_error))
         return h, H
     x_o = R_bo[:, 0]
     v_b = Ct @ v_ned
@@ -181,6 +216,10 @@ def odometer_model(R_ned_b: np.ndarray, v_ned: np.ndarray, omega_ib_b: np.ndarra
     if n_states > N_NAV:
         H[:, 15] = np.concatenate([[dR_dpitch[:, 0] @ u_b], dR_dpitch[:, 1:].T @ v_b])
         H[:, 16] = np.concatenate([[dR_dheading[:, 0] @ u_b], dR_dheading[:, 1:].T @ v_b])
+    if n_states > N_MOUNT:
+        H[0, SCALE] = h[0] / (1.0 + scale_error)
+    if n_states > N_SCALE:
+        H[0, QUANT] = 1.0 / (interval_s * (1.0 + scale_error))
     return h, H
 
 

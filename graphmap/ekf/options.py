@@ -23,6 +23,11 @@ from typing import Any
 from graphmap.errors import InputError
 from graphmap.units import DEG_PER_H_TO_RAD_PER_S, DEG_TO_RAD
 
+DEFAULT_SCALE_ERROR_SIGMA = 0.05
+"""Initial sigma of the odometer scale error k when neither the options nor run.yaml
+state one: the factor graph's weakly informative default
+(``graphmap.graph.options.DEFAULT_SCALE_ERROR_SIGMA``; tests/ekf checks they agree)."""
+
 
 @dataclass(frozen=True)
 class EkfOptions:
@@ -34,7 +39,7 @@ class EkfOptions:
 
     covariance_interval_s: float = 0.1
     """Covariance propagation interval. The nominal state is integrated at the IMU
-    rate; the 15/17-state covariance is propagated at this lower rate with a
+    rate; the 15-19-state covariance is propagated at this lower rate with a
     second-order transition matrix. 0.1 s keeps the discretisation error of
     Phi = I + F dt + (F dt)^2 / 2 far below the process noise (F's largest
     entries are |f| ~ g coupling attitude to velocity, g dt^3/6 ~ 2e-3) while
@@ -69,6 +74,36 @@ class EkfOptions:
     mount_sigma_rad: float = 1.0 * DEG_TO_RAD
     """Prior sigma of the odometer mount pitch and heading (random constants,
     thesis 1 deg). Used by the tightly coupled variants only."""
+
+    scale_error_sigma: float | None = None
+    """Initial sigma of the odometer scale error k (measured = (1 + k) true), a state of
+    the tightly coupled variants (ekf-tc, ekf-tc-robust, ekf-tc-robust-fb: a random
+    constant starting at run.yaml's odometer.scale_error). None (default): run.yaml's
+    odometer.scale_error_sigma when it states one, else 0.05 (5 %, weakly informative,
+    the factor graph's default): a stated calibration is in the field a nominal
+    metres_per_pulse, a worn tyre or another pipe's, a few per cent off, and the pass's
+    two end fixes determine k. Same precedence as the factor graph's option. ekf-lc-scale
+    applies run.yaml's k as known (the thesis' variant) and ekf-lc applies none."""
+
+    scale_error_restart: bool = True
+    """ekf-tc-robust-fb: after the first forward-backward fusion, run both passes again
+    with k starting from the fused estimate (the initial sigma unchanged, centred there:
+    a 5 % prior moved by a few per cent is worth < 1 % of what the pass says about k).
+    Each pass alone cannot see k before it reaches the far fix, so with a stale run.yaml
+    k both carry an along-track error of k's error times the distance for most of the
+    pull, and their linear fusion leaves part of it (measured, thesis W seed 5, run.yaml
+    k 4 % low: 0.129 m max horizontal against 0.092 m with k exact)."""
+
+    odometer_quantisation_state: bool = True
+    """Tightly coupled variants: carry the pulse quantisation as a state (the wheel
+    distance turned but not yet counted at the latest odometer update; prior mpp/2,
+    sigma mpp/sqrt(12)), so the counted distances of a pass add up to the wheel's within
+    a pulse, and the speed's white noise is the wheel jitter alone (run.yaml
+    odometer.velocity_noise_m_per_s white at the odometer's sample rate, as graphmap.sim
+    and the factor graph take it) plus the IMU's share. False: the thesis' model, each
+    1 s speed with independent noise velocity_noise_m_per_s; its along-track random walk
+    (2 cm per update, 0.2 m over 100 s) then limits k to ~0.7 % on the 30 m reference
+    pass (the factor graph's quantisation states: ~0.05 %)."""
 
     bias_correlation_time_s: float | None = None
     """First-order Gauss-Markov correlation time of both biases. None: run.yaml's
@@ -143,7 +178,7 @@ class EkfOptions:
         for name in positive:
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"EkfOptions.{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("initial_heading_sigma_rad", "bias_correlation_time_s"):
+        for name in ("initial_heading_sigma_rad", "bias_correlation_time_s", "scale_error_sigma"):
             value = getattr(self, name)
             if value is not None and not value > 0.0:
                 raise ValueError(f"EkfOptions.{name} must be > 0 or None, got {value!r}")
@@ -155,6 +190,13 @@ class EkfOptions:
             raise ValueError("EkfOptions.igg_k1 must exceed igg_k0")
         if self.covariance_interval_s > self.update_interval_s:
             raise ValueError("EkfOptions.covariance_interval_s must not exceed update_interval_s")
+
+    def scale_error_prior_sigma(self, stated_sigma: float | None) -> float:
+        """The initial sigma of k in force: this option, else run.yaml's
+        ``odometer.scale_error_sigma`` (``stated_sigma``), else DEFAULT_SCALE_ERROR_SIGMA."""
+        if self.scale_error_sigma is not None:
+            return float(self.scale_error_sigma)
+        return float(stated_sigma) if stated_sigma is not None else DEFAULT_SCALE_ERROR_SIGMA
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], path: str | Path | None = None) -> "EkfOptions":
@@ -194,8 +236,9 @@ class EkfOptions:
 
 
 _INTEGER = {"igg_reacquire_after"}
-_BOOLEAN = {"nhc_at_wheel", "igg_normalise_by_innovation", "frozen_count_is_slip"}
-_OPTIONAL = {"initial_heading_sigma_rad", "bias_correlation_time_s"}
+_BOOLEAN = {"nhc_at_wheel", "igg_normalise_by_innovation", "frozen_count_is_slip",
+            "odometer_quantisation_state", "scale_error_restart"}
+_OPTIONAL = {"initial_heading_sigma_rad", "bias_correlation_time_s", "scale_error_sigma"}
 
 KEYS: dict[str, tuple[str, float]] = {
     "update_interval_s": ("update_interval_s", 1.0),
@@ -207,6 +250,9 @@ KEYS: dict[str, tuple[str, float]] = {
     "accel_bias_sigma_m_per_s2": ("accel_bias_sigma_m_per_s2", 1.0),
     "gyro_bias_sigma_deg_per_h": ("gyro_bias_sigma_rad_per_s", DEG_PER_H_TO_RAD_PER_S),
     "mount_sigma_deg": ("mount_sigma_rad", DEG_TO_RAD),
+    "scale_error_sigma": ("scale_error_sigma", 1.0),
+    "odometer_quantisation_state": ("odometer_quantisation_state", 1.0),
+    "scale_error_restart": ("scale_error_restart", 1.0),
     "bias_correlation_time_s": ("bias_correlation_time_s", 1.0),
     "nhc_noise_m_per_s": ("nhc_noise_m_per_s", 1.0),
     "nhc_at_wheel": ("nhc_at_wheel", 1.0),

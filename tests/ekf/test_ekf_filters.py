@@ -3,13 +3,15 @@ Table 6.2 reproduction is scripts/benchmark_ekf.py)."""
 
 from pathlib import Path
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from graphmap import ekf
 from graphmap.ekf.mechanisation import EarthModel, NavState, gravity_ned, matrix_to_rotvec, propagate
 from graphmap.ekf.options import EkfOptions
-from graphmap.evaluate import truth_trajectory_enu
+from graphmap.evaluate import metrics, truth_trajectory_enu
 from graphmap.geodesy import R_ned_b_from_euler
 from graphmap.sim import load_sim_config, simulate
 
@@ -92,7 +94,7 @@ def test_robust_filter_rejects_the_slip_and_beats_the_plain_one(noisy_run):
     horiz = lambda e: np.hypot(e[moving, 0], e[moving, 1]).max()  # noqa: E731
     assert horiz(e_robust) < 0.6 * horiz(e_plain)
     cal = robust.calibration
-    assert cal.scale_error == noisy_run.config.odometer.scale_error
+    assert abs(cal.scale_error - noisy_run.sim_truth.odometer_scale_error) < 3 * cal.scale_error_sigma
     assert abs(cal.mount_pitch_rad) < np.radians(3) and cal.mount_heading_sigma_rad > 0
 
 
@@ -113,3 +115,46 @@ def test_options_and_method_errors(noisy_run):
         ekf.estimate(noisy_run, "ekf-nope")
     est = ekf.estimate(noisy_run, "ekf-lc", EkfOptions(update_interval_s=0.5))
     assert est.method == "ekf-lc" and len(est.t_s) > 10000
+
+
+def _with_stated_k(run, k, sigma=None):
+    od = dataclasses.replace(run.config.odometer, scale_error=k, scale_error_sigma=sigma)
+    return dataclasses.replace(run, config=dataclasses.replace(run.config, odometer=od))
+
+
+def test_scale_error_state_recovers_a_stale_calibration(noisy_run):
+    """run.yaml's k 3 % off the truth: the fused pass estimates k within a few sigma
+    of the truth, and its track is about as good as with the exact k."""
+    k_true = noisy_run.sim_truth.odometer_scale_error
+    exact = ekf.estimate(_with_stated_k(noisy_run, k_true), "ekf-tc-robust-fb")
+    stale_run = _with_stated_k(noisy_run, k_true + 0.03)
+    stale = ekf.estimate(stale_run, "ekf-tc-robust-fb")
+    cal = stale.calibration
+    assert 0.0 < cal.scale_error_sigma < 0.01  # the pass determines k: well inside the 5 % prior
+    assert abs(cal.scale_error - k_true) < 3 * cal.scale_error_sigma
+    h_exact = metrics(exact, noisy_run).trajectory.max_horizontal_m
+    h_stale = metrics(stale, stale_run).trajectory.max_horizontal_m
+    assert h_stale < 1.2 * h_exact + 0.01
+
+
+def test_scale_error_prior_from_run_yaml_and_known_k_of_the_loose_variants(noisy_run):
+    """A stated calibration sigma is the initial sigma of k; ekf-lc-scale applies
+    run.yaml's k as known (no state, no calibration output), ekf-lc none."""
+    from graphmap import alignment
+    frame = alignment.run_frame(noisy_run)
+    align = alignment.coarse_alignment(noisy_run, frame)
+    windows = alignment.stationary_windows(noisy_run)
+    run = _with_stated_k(noisy_run, 0.02, 0.004)
+    for method, n, sigma, k in (("ekf-tc", 19, 0.004, 0.02), ("ekf-lc-scale", 15, None, 0.02),
+                                ("ekf-lc", 15, None, 0.0)):
+        variant = ekf._VARIANTS[method]
+        if n > 15:
+            variant = dataclasses.replace(variant, n_states=n)
+        setup = ekf._forward_setup(run, frame, align, windows, variant, EkfOptions())
+        assert setup.n_states == n and setup.scale_error == k
+        if sigma is not None:
+            assert np.sqrt(setup.P0[17, 17]) == pytest.approx(sigma)
+            mpp = run.config.odometer.metres_per_pulse
+            assert np.sqrt(setup.P0[18, 18]) == pytest.approx(mpp / np.sqrt(12.0))
+    thesis = ekf.estimate(run, "ekf-tc", EkfOptions(odometer_quantisation_state=False, scale_error_sigma=0.05))
+    assert thesis.calibration.scale_error_sigma > 0.0

@@ -85,3 +85,19 @@ def test_options_boolean_and_integer_keys():
         EkfOptions.from_dict({"igg_reacquire_after": 2.5}, "x.yaml")
     with pytest.raises(InputError, match="igg_reacquire_after"):
         EkfOptions.from_dict({"igg_reacquire_after": 0}, "x.yaml")
+
+
+def test_scale_error_sigma_option_run_yaml_and_default():
+    """The tightly coupled variants' initial sigma of k: the option, else run.yaml's
+    odometer.scale_error_sigma, else the factor graph's weakly informative default."""
+    from graphmap.ekf.options import DEFAULT_SCALE_ERROR_SIGMA
+    from graphmap.graph.options import DEFAULT_SCALE_ERROR_SIGMA as GRAPH_DEFAULT
+    assert DEFAULT_SCALE_ERROR_SIGMA == GRAPH_DEFAULT == 0.05
+    o = EkfOptions()
+    assert o.scale_error_sigma is None and o.odometer_quantisation_state
+    assert o.scale_error_prior_sigma(None) == 0.05 and o.scale_error_prior_sigma(0.004) == 0.004
+    o2 = EkfOptions.from_dict({"scale_error_sigma": 0.02, "odometer_quantisation_state": False}, "x.yaml")
+    assert o2.scale_error_prior_sigma(0.004) == 0.02 and not o2.odometer_quantisation_state
+    assert EkfOptions.from_dict({"scale_error_sigma": None}).scale_error_sigma is None
+    with pytest.raises(InputError, match="scale_error_sigma"):
+        EkfOptions.from_dict({"scale_error_sigma": 0.0}, "x.yaml")

@@ -33,7 +33,7 @@ def _numerical_jacobian(fn, n, eps=1e-6):
 def _odometer_at_truth(x, n_states, at_wheel=False):
     mount = (MOUNT_RAD[0] + x[15], MOUNT_RAD[1] + x[16]) if n_states > 15 else (0.0, 0.0)
     h, _ = model.odometer_model(model.inject_attitude(R_NB, x[ATT]), V_NED - x[VEL],
-                                OMEGA_B - x[BG], OMEGA_IN, LEVER_B, n_states, mount, at_wheel)
+                                OMEGA_B - x[BG], OMEGA_IN, LEVER_B, min(n_states, 17), mount, at_wheel)
     return h
 
 
@@ -65,6 +65,29 @@ def test_odometer_jacobian_with_mount_states():
     for at_wheel in (False, True):
         _, H = model.odometer_model(R_NB, V_NED, OMEGA_B, OMEGA_IN, LEVER_B, 17, MOUNT_RAD, at_wheel)
         assert abs(H[1, 16]) > 0.25
+
+
+def test_odometer_jacobian_of_the_scale_error_and_quantisation_states():
+    """Row 0 is the measured speed corrected by the nominal k, counted distance over T:
+    ((1 + k_true) v T + q_start - q_end) / (T (1 + k_est)); the states are dk = k_true - k_est
+    (17) and dq = q_start,true - q_start,est (18); h leaves the nominal q terms to the caller."""
+    k_est, T = 0.031, 0.8
+    for n_states in (18, 19):
+        for at_wheel in (False, True):
+            def measured(x):
+                h = _odometer_at_truth(x, n_states, at_wheel)
+                speed = h[0] * (1.0 + k_est + x[17]) / (1.0 + k_est)
+                if n_states > 18:
+                    speed += x[18] / (T * (1.0 + k_est))
+                return np.concatenate([[speed], h[1:]])
+            h, H = model.odometer_model(R_NB, V_NED, OMEGA_B, OMEGA_IN, LEVER_B, n_states, MOUNT_RAD, at_wheel,
+                                        k_est, T)
+            np.testing.assert_allclose(h, measured(np.zeros(n_states)), atol=1e-15)
+            H_num = _numerical_jacobian(measured, n_states)
+            np.testing.assert_allclose(H, H_num, atol=1e-8)
+            assert abs(H[0, 17]) > 0.25 and np.all(H[1:, 17] == 0.0)  # not vacuous; NHC rows blind to k
+            if n_states > 18:
+                assert H[0, 18] == 1.0 / (T * (1.0 + k_est)) and np.all(H[1:, 18] == 0.0)
 
 
 def test_odometer_prediction_conventions():
