@@ -114,7 +114,8 @@ def estimate(run: Run, method: str, options: EkfOptions | None = None) -> Trajec
                      "and odometer scale error (jointly) and velocity")
     runtime = time.perf_counter() - t0
     log.info("%s: %d epochs in %.2f s", method, len(out.t_s), runtime)
-    est = _to_estimate(method, frame, out, P, run, variant, windows, runtime, tuple(notes))
+    est = _to_estimate(method, frame, out, P, run, variant, windows, runtime, tuple(notes),
+                       options.scale_error_prior_sigma(run.config.odometer.scale_error_sigma))
     return dataclasses.replace(est, quality=assess_filter(est, options.mount_sigma_rad))
 
 
@@ -247,7 +248,8 @@ def _backward_start(run: Run, frame: LocalFrame, align: alignment.Alignment,
 
 # --- output ----------------------------------------------------------------------------
 def _to_estimate(method: str, frame: LocalFrame, out: filters.FilterOutput, P: np.ndarray, run: Run,
-                 variant: _Variant, windows, runtime_s: float, notes: tuple[str, ...]) -> TrajectoryEstimate:
+                 variant: _Variant, windows, runtime_s: float, notes: tuple[str, ...],
+                 stated_k_sigma: float | None = None) -> TrajectoryEstimate:
     p_n = frame.geodetic_to_enu(np.degrees(out.lat_rad), np.degrees(out.lon_rad), out.h_m)
     R_n_ned = frame.R_n_local_at(p_n) @ R_ENU_FROM_NED  # n <- local ENU <- local NED
     v_n = np.einsum("kij,kj->ki", R_n_ned, out.v_ned_m_per_s)
@@ -257,9 +259,11 @@ def _to_estimate(method: str, frame: LocalFrame, out: filters.FilterOutput, P: n
     calibration = None
     if variant.n_states > model.N_NAV:
         k_sigma = float(out.scale_error_sigma) if variant.n_states > model.N_MOUNT else None
+        od = run.config.odometer
         calibration = OdometerCalibration(float(out.scale_error), float(out.mount_rad[0]),
                                           float(out.mount_rad[1]), k_sigma, float(out.mount_sigma_rad[0]),
-                                          float(out.mount_sigma_rad[1]))
+                                          float(out.mount_sigma_rad[1]), stated_scale_error=od.scale_error,
+                                          stated_scale_error_sigma=stated_k_sigma)
     weights = RobustWeights(out.odo_t_s.copy(), out.odo_weight.copy()) if variant.robust else None
     return TrajectoryEstimate(method, frame, out.t_s.copy(), p_n, v_n, R_nb, sigma, calibration, weights,
                               tuple(windows), runtime_s, notes)

@@ -158,3 +158,5 @@ def test_scale_error_prior_from_run_yaml_and_known_k_of_the_loose_variants(noisy
             assert np.sqrt(setup.P0[18, 18]) == pytest.approx(mpp / np.sqrt(12.0))
     thesis = ekf.estimate(run, "ekf-tc", EkfOptions(odometer_quantisation_state=False, scale_error_sigma=0.05))
     assert thesis.calibration.scale_error_sigma > 0.0
+    cal = thesis.calibration
+    assert cal.stated_scale_error == 0.02 and cal.stated_scale_error_sigma == 0.05
