@@ -73,10 +73,16 @@ fg:
   nonholonomic_point: imu
   nonholonomic_kernel: huber
   nonholonomic_kernel_threshold: 3.0
-  # 1-sigma of the odometer scale error k about run.yaml odometer.scale_error (the known
-  # calibration): a baseline calibration over ~30 m with 0.043 m pulses is good to ~0.2
-  # %; 0.5 % lets the data decide.
-  scale_error_sigma: 0.005
+  # 1-sigma of the prior on the odometer scale error k about run.yaml
+  # odometer.scale_error. None (default): run.yaml's odometer.scale_error_sigma when it
+  # states one, else DEFAULT_SCALE_ERROR_SIGMA (5 %, weakly informative): in the field
+  # the stated calibration is a nominal metres_per_pulse, a worn tyre or a calibration
+  # from another pipe, a few per cent off (the thesis's wheel read 1.3 % long against
+  # its manual, the real car logs 3.3 %), and the pass's own end fixes determine k far
+  # better (0.1-0.2 % on 30-60 m). A tight prior that is wrong is not overruled: with
+  # 0.5 % and run.yaml 6 % off, k stayed 5 % off and a 60 m bore came out 1.6 m wrong
+  # (field notes; scripts/benchmark_calibration.py).
+  scale_error_sigma: null
   mount_pitch_sigma_rad: 0.017453292519943295
   mount_heading_sigma_rad: 0.017453292519943295
   # Use normal gravity at each point (its tilt from the origin's vertical, 5e-6 rad per
