@@ -54,9 +54,13 @@ class GnssConfig:
     pos_files: tuple[PosFile, ...] = ()  # fixes averaged from RTKLIB .pos files on load
 
 
+DEFAULT_STATION_INTERVAL_M = 1.0  # spacing of the GIS stations layer
+
+
 @dataclass(frozen=True)
 class OutputConfig:
     crs: str | None  # projected CRS for easting/northing outputs, e.g. "EPSG:32651"
+    station_interval_m: float = DEFAULT_STATION_INTERVAL_M  # stations layer of centreline.gpkg [m of chainage]
 
 
 @dataclass(frozen=True)

@@ -79,6 +79,7 @@ import yaml
 
 from graphmap import units
 from graphmap.config import (
+    DEFAULT_STATION_INTERVAL_M,
     RUN_FORMAT,
     GnssConfig,
     ImuModel,
@@ -157,7 +158,7 @@ IMU_KEYS = ("axes", "gyro_noise_deg_per_s_rthz", "gyro_bias_instability_deg_per_
 ODOMETER_KEYS = ("metres_per_pulse", "velocity_noise_m_per_s", "scale_error", "scale_error_sigma", "lever_arm_b_m")
 ODOMETER_REQUIRED_KEYS = ("metres_per_pulse",)
 GNSS_KEYS = ("lever_arm_b_m", "pos_files")
-OUTPUT_KEYS = ("crs",)
+OUTPUT_KEYS = ("crs", "station_interval_m")
 SITE_KEYS = ("origin_lat_deg", "origin_lon_deg", "origin_h_m")
 
 SIM_TRUTH_KEYS = ("odometer_scale_error", "mount_pitch_deg", "mount_heading_deg",
@@ -202,6 +203,7 @@ def parse_run_config(text: str, path: str | Path = RUN_YAML) -> RunConfig:
             pos_files = _parse_pos_files(y, g["pos_files"], path)
 
     crs = DEFAULT_OUTPUT_CRS
+    station_interval = DEFAULT_STATION_INTERVAL_M
     if "output" in top and not y.is_null(top["output"][1]):
         o = y.mapping(top["output"][1], "output", OUTPUT_KEYS, owner=top["output"][0])
         if "crs" in o and not y.is_null(o["crs"][1]):
@@ -216,6 +218,8 @@ def parse_run_config(text: str, path: str | Path = RUN_YAML) -> RunConfig:
             except ValueError as exc:
                 raise y.error(crs_node, f"output.crs: {exc}") from None
             crs = v
+        if "station_interval_m" in o and not y.is_null(o["station_interval_m"][1]):
+            station_interval = y.number(o["station_interval_m"][1], "output.station_interval_m", positive=True)
 
     site = DEFAULT_SITE
     if "site" in top and not y.is_null(top["site"][1]):
@@ -235,7 +239,7 @@ def parse_run_config(text: str, path: str | Path = RUN_YAML) -> RunConfig:
         pipe_section = y.number(top["pipe_section_m"][1], "pipe_section_m", positive=True)
 
     return RunConfig(format=fmt, name=name, imu=imu, odometer=odometer,
-                     gnss=GnssConfig(lever_arm_b_m=gnss_lever, pos_files=pos_files), output=OutputConfig(crs=crs),
+                     gnss=GnssConfig(lever_arm_b_m=gnss_lever, pos_files=pos_files), output=OutputConfig(crs=crs, station_interval_m=station_interval),
                      site=site, stationary_s=stationary, pipe_section_m=pipe_section)
 
 
@@ -408,6 +412,8 @@ def run_config_to_yaml(cfg: RunConfig) -> str:
         f"  lever_arm_b_m: {_yvec(cfg.gnss.lever_arm_b_m)}  # IMU -> point gnss.csv positions",
         "output:",
         f"  crs: {'null' if cfg.output.crs is None else _ystr(cfg.output.crs)}",
+        *([] if cfg.output.station_interval_m == DEFAULT_STATION_INTERVAL_M else
+          [f"  station_interval_m: {_yfloat(cfg.output.station_interval_m)}  # GIS stations layer spacing"]),
     ]
     if cfg.site is not None:
         lines += ["site:",

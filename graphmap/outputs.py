@@ -39,7 +39,10 @@ import numpy as np
 import yaml
 
 from graphmap.calibration import stated_calibration_check
-from graphmap.evaluate import Centreline, Metrics, centreline, metrics, metrics_to_dict
+from graphmap.config import DEFAULT_STATION_INTERVAL_M
+from graphmap.evaluate import Centreline, Metrics, centreline, gnss_residuals, metrics, metrics_to_dict
+from graphmap.geodesy import project
+from graphmap.gis import GPKG, GEOJSON, WGS84_3D, Layer, write_layers
 from graphmap.io import atomic_directory, atomic_write_text
 from graphmap.integrity import quality_to_dict
 from graphmap.results import OdometerCalibration, Quality, TrajectoryEstimate
@@ -49,11 +52,15 @@ log = logging.getLogger(__name__)
 
 CENTRELINE_CSV = "centreline.csv"
 CENTRELINE_GEOJSON = "centreline.geojson"
+STATIONS_GEOJSON = "stations.geojson"
+CENTRELINE_GPKG = "centreline.gpkg"
+GEOJSON_LAYERS = {"centreline": CENTRELINE_GEOJSON, "stations": STATIONS_GEOJSON}  # layer -> file
+HEIGHT_REFERENCE = "WGS84 ellipsoidal"
 CENTRELINE_KML = "centreline.kml"
 METRICS_JSON = "metrics.json"
 RESOLVED_CONFIG = "resolved_config.yaml"
 REPORT_HTML = "report.html"
-STATION_INTERVAL_M = 1.0  # GeoJSON Point stations along the line
+STATION_INTERVAL_M = DEFAULT_STATION_INTERVAL_M  # default spacing of the stations layer [m of chainage]
 KML_NS = "http://www.opengis.net/kml/2.2"
 
 # decimals per centreline.csv column (0.1 mm, 1e-10 deg ~ 0.01 mm)
@@ -76,47 +83,120 @@ def write_centreline_csv(path: str | Path, cl: Centreline) -> Path:
     return atomic_write_text(path, centreline_csv_text(cl))
 
 
-# --- GeoJSON ---------------------------------------------------------------------
-def _r(x: float, d: int) -> float | None:
+# --- GIS layers: centreline.gpkg, centreline.geojson, stations.geojson (graphmap.gis) ------------
+def _r(x, d: int = 4) -> float | None:
     x = float(x)
     return round(x, d) if math.isfinite(x) else None
 
 
-def centreline_geojson(cl: Centreline, run_name: str = "",
-                       station_interval_m: float = STATION_INTERVAL_M) -> dict:
-    """RFC 7946 FeatureCollection of the centreline (coordinates [lon, lat, h], WGS84)."""
-    coords = [[_r(lo, 10), _r(la, 10), _r(h, 4)] for lo, la, h in zip(cl.lon_deg, cl.lat_deg, cl.h_m)]
-    props: dict = {"method": cl.method, "run": run_name, "length_m": _r(cl.length_m, 4),
-                   "height_reference": "WGS84 ellipsoid",
-                   "chainage_m": [_r(c, 4) for c in cl.chainage_m],
-                   "t_s": [_r(t, 4) for t in cl.t_s]}
-    if cl.sigma_p_n_m is not None:
-        for j, n in enumerate(("sigma_e_m", "sigma_n_m", "sigma_u_m")):
-            props[n] = [_r(s, 4) for s in cl.sigma_p_n_m[:, j]]
-    features = [{"type": "Feature", "id": "centreline", "properties": props,
-                 "geometry": {"type": "LineString", "coordinates": coords}}]
-    # stations: the first point at or after each multiple of the interval, and the end
-    if station_interval_m > 0 and len(cl.chainage_m):
-        targets = np.arange(0.0, cl.length_m + 1e-9, station_interval_m)
-        idx = np.unique(np.concatenate([np.searchsorted(cl.chainage_m, targets - 1e-9),
-                                        [len(cl.chainage_m) - 1]]))
-        idx = idx[idx < len(cl.chainage_m)]
-        for i in idx:
-            p = {"kind": "station", "chainage_m": _r(cl.chainage_m[i], 4), "t_s": _r(cl.t_s[i], 4),
-                 "h_m": _r(cl.h_m[i], 4)}
-            if cl.sigma_p_n_m is not None:
-                p.update(sigma_e_m=_r(cl.sigma_p_n_m[i, 0], 4), sigma_n_m=_r(cl.sigma_p_n_m[i, 1], 4),
-                         sigma_u_m=_r(cl.sigma_p_n_m[i, 2], 4))
-            if cl.easting_m is not None:
-                p.update(easting_m=_r(cl.easting_m[i], 4), northing_m=_r(cl.northing_m[i], 4), crs=cl.crs)
-            features.append({"type": "Feature", "properties": p,
-                             "geometry": {"type": "Point", "coordinates": coords[i]}})
-    return {"type": "FeatureCollection", "name": f"{run_name} {cl.method}".strip(), "features": features}
+def station_chainages(length_m: float, interval_m: float = STATION_INTERVAL_M) -> np.ndarray:
+    """0, interval, 2 interval, ... and the end of the line (a multiple within 1 mm of the
+    end is the end)."""
+    if not interval_m > 0:
+        raise ValueError(f"station interval must be positive, got {interval_m!r}")
+    s = np.arange(0.0, length_m + 1e-9, interval_m)
+    if length_m - s[-1] > 1e-3:
+        s = np.append(s, length_m)
+    else:
+        s[-1] = length_m
+    return s
 
 
-def write_centreline_geojson(path: str | Path, cl: Centreline, run_name: str = "") -> Path:
-    return atomic_write_text(path, json.dumps(centreline_geojson(cl, run_name), allow_nan=False,
-                                              separators=(",", ":")) + "\n")
+def _xyz(lon, lat, h, easting, northing, geographic: bool) -> np.ndarray:
+    return np.column_stack([lon, lat, h] if geographic else [easting, northing, h]).astype(float)
+
+
+def gis_layers(cl: Centreline, run: Run, est: TrajectoryEstimate, *, geographic: bool | None = None,
+               station_interval_m: float = STATION_INTERVAL_M) -> list[Layer]:
+    """The layers ``centreline``, ``stations`` and ``fixes`` (see ``graphmap.gis``), with
+    coordinates (easting, northing, h) in ``cl.crs`` or, when ``geographic`` (default:
+    when the run has no projected CRS), (lon, lat, h) in WGS 84. h is always the WGS 84
+    ellipsoidal height. Attributes are rounded as centreline.csv (0.1 mm, 0.1 ms)."""
+    geographic = cl.crs is None if geographic is None else geographic
+    if not geographic and cl.crs is None:
+        raise ValueError("projected GIS layers need a centreline with a CRS")
+    where = ("x, y = lon, lat [deg] (WGS 84)" if geographic else f"x, y = easting, northing [m] ({cl.crs})")
+    zref = f"z = h [m], {HEIGHT_REFERENCE} height"
+    sig = cl.sigma_p_n_m
+    nan3 = np.full(3, np.nan)
+    max_sig = nan3 if sig is None or not len(sig) else np.nanmax(sig, axis=0)
+    line = Layer(
+        "centreline", "LineString Z",
+        [_xyz(cl.lon_deg, cl.lat_deg, cl.h_m, cl.easting_m, cl.northing_m, geographic)],
+        {"run": [run.config.name], "method": [cl.method], "length_m": [_r(cl.length_m)],
+         "verdict": [None if est.quality is None else est.quality.verdict],
+         "maxsig_e_m": [_r(max_sig[0])], "maxsig_n_m": [_r(max_sig[1])], "maxsig_u_m": [_r(max_sig[2])],
+         "height_ref": [HEIGHT_REFERENCE]},
+        description=(f"Pipe centreline of {run.config.name}, {cl.method}: one line, vertices as centreline.csv; "
+                     f"{where}, {zref}. verdict: graphmap's quality verdict (null: none for this method); "
+                     "maxsig_*: the largest 1-sigma along the line (null: the method has no sigma)."),
+        types={"verdict": str, "maxsig_e_m": float, "maxsig_n_m": float, "maxsig_u_m": float})
+
+    s = station_chainages(cl.length_m, station_interval_m)
+    at = lambda a: np.interp(s, cl.chainage_m, np.asarray(a, float))  # noqa: E731
+    proj = cl.easting_m is not None and cl.northing_m is not None
+    st_cols: dict[str, list] = {"chainage_m": [_r(x) for x in s], "t_s": [_r(x) for x in at(cl.t_s)],
+                                "h_m": [_r(x) for x in at(cl.h_m)]}
+    for j, c in enumerate(("sigma_e_m", "sigma_n_m", "sigma_u_m")):
+        st_cols[c] = [None] * len(s) if sig is None else [_r(x) for x in at(sig[:, j])]
+    if proj:
+        st_cols["easting_m"] = [_r(x) for x in at(cl.easting_m)]
+        st_cols["northing_m"] = [_r(x) for x in at(cl.northing_m)]
+    stations = Layer(
+        "stations", "Point Z",
+        list(_xyz(at(cl.lon_deg), at(cl.lat_deg), at(cl.h_m), at(cl.easting_m) if proj else None,
+                  at(cl.northing_m) if proj else None, geographic)),
+        st_cols,
+        description=(f"Stations every {station_interval_m:g} m of chainage and the end, on the centreline; "
+                     f"{where}, {zref}. sigma_*_m: 1-sigma (null: the method has none)"
+                     + (f"; easting_m, northing_m in {cl.crs}" if proj else "") + "."),
+        types={c: float for c in ("sigma_e_m", "sigma_n_m", "sigma_u_m")})
+
+    res = {r.name: r for r in gnss_residuals(est, run)}
+    fx = list(run.gnss)
+    lat = np.array([f.lat_deg for f in fx], float)
+    lon = np.array([f.lon_deg for f in fx], float)
+    h = np.array([f.h_m for f in fx], float)
+    e = n = None
+    if not geographic:
+        e, n = project(lat, lon, cl.crs)
+    fx_cols: dict[str, list] = {"name": [f.name for f in fx],
+                                "t_s": [_r(res[f.name].t_s if f.name in res else
+                                           (np.nan if f.t_s is None else f.t_s)) for f in fx],
+                                "chainage_m": [None if f.chainage_m is None else _r(f.chainage_m) for f in fx]}
+    for j, ax in enumerate("enu"):
+        fx_cols[f"sigma_{ax}_m"] = [_r(f.sigma_enu_m[j]) for f in fx]
+    for j, ax in enumerate("enu"):
+        fx_cols[f"res_{ax}_m"] = [_r(res[f.name].residual_enu_m[j]) if f.name in res else None for f in fx]
+    fx_cols["norm_res"] = [_r(res[f.name].normalised, 2) if f.name in res else None for f in fx]
+    fixes = Layer(
+        "fixes", "Point Z", list(_xyz(lon, lat, h, e, n, geographic)) if fx else [], fx_cols,
+        description=(f"The GNSS fixes of gnss.csv at their surveyed position; {where}, {zref}. res_*_m: the "
+                     "estimate at the GNSS point minus the fix, norm_res: max |res/sigma| over e, n, u (as "
+                     "report.html's GNSS check); null where the fix has no time on this pass."),
+        types={"t_s": float, "chainage_m": float, "res_e_m": float, "res_n_m": float, "res_u_m": float,
+               "norm_res": float})
+    return [line, stations, fixes]
+
+
+def write_centreline_gpkg(path: str | Path, cl: Centreline, run: Run, est: TrajectoryEstimate,
+                          station_interval_m: float = STATION_INTERVAL_M) -> Path:
+    """centreline.gpkg: layers centreline, stations, fixes in the run's projected CRS
+    (``cl.crs``), else WGS 84 3-D (EPSG:4979)."""
+    return write_layers(path, GPKG, cl.crs or WGS84_3D,
+                        gis_layers(cl, run, est, station_interval_m=station_interval_m))
+
+
+def write_geojson(out_dir: str | Path, cl: Centreline, run: Run, est: TrajectoryEstimate,
+                  station_interval_m: float = STATION_INTERVAL_M) -> list[str]:
+    """centreline.geojson (the line) and stations.geojson (points): RFC 7946, WGS 84
+    ``[lon, lat, h]``, one geometry type per file. Returns the file names."""
+    names = []
+    for lay in gis_layers(cl, run, est, geographic=True, station_interval_m=station_interval_m):
+        if lay.name in GEOJSON_LAYERS:
+            write_layers(Path(out_dir) / GEOJSON_LAYERS[lay.name], GEOJSON, WGS84_3D, [lay])
+            names.append(GEOJSON_LAYERS[lay.name])
+    return names
 
 
 # --- KML -----------------------------------------------------------------------------
@@ -161,7 +241,10 @@ def centreline_kml(cl: Centreline, run_name: str = "") -> str:
     ls = ET.SubElement(style, q("LineStyle"))
     ET.SubElement(ls, q("color")).text = "ff0000ff"  # aabbggrr: red
     ET.SubElement(ls, q("width")).text = "3"
-    pm = ET.SubElement(doc, q("Placemark"))
+    # one Folder per geometry type: GDAL reads them as two layers, a line and points
+    folder = ET.SubElement(doc, q("Folder"))
+    ET.SubElement(folder, q("name")).text = "centreline"
+    pm = ET.SubElement(folder, q("Placemark"))
     ET.SubElement(pm, q("name")).text = f"centreline ({cl.method})"
     ET.SubElement(pm, q("description")).text = (
         f"Estimated pipe centreline, {cl.length_m:.2f} m of chainage; {height_note}.")
@@ -170,8 +253,10 @@ def centreline_kml(cl: Centreline, run_name: str = "") -> str:
     ET.SubElement(line, q("altitudeMode")).text = "absolute"
     ET.SubElement(line, q("coordinates")).text = " ".join(
         f"{lo:.10f},{la:.10f},{h:.4f}" for lo, la, h in zip(cl.lon_deg, cl.lat_deg, heights))
+    ends = ET.SubElement(doc, q("Folder"))
+    ET.SubElement(ends, q("name")).text = "ends"
     for label, i in (("start", 0), ("end", len(cl.t_s) - 1)):
-        p = ET.SubElement(doc, q("Placemark"))
+        p = ET.SubElement(ends, q("Placemark"))
         ET.SubElement(p, q("name")).text = f"{label} (chainage {cl.chainage_m[i]:.2f} m)"
         pt = ET.SubElement(p, q("Point"))
         ET.SubElement(pt, q("altitudeMode")).text = "absolute"
@@ -237,16 +322,19 @@ def write_method_outputs(out_dir: str | Path, run: Run, est: TrajectoryEstimate,
     cl = centreline(est, run.config.output.crs)
     m = metrics(est, run, cl=cl)
     name = run.config.name
+    station_interval_m = run.config.output.station_interval_m
     draw = None
     if figures:
         from graphmap.figure_workers import FigureWorkers  # matplotlib only when figures are wanted
 
         draw = (figure_workers or FigureWorkers(workers=0)).submit(cl, run, m, est)
     with atomic_directory(out_dir) as tmp:
-        files = [CENTRELINE_CSV, CENTRELINE_GEOJSON, CENTRELINE_KML]
+        files = [CENTRELINE_CSV, CENTRELINE_GPKG]
         write_centreline_csv(tmp / CENTRELINE_CSV, cl)
-        write_centreline_geojson(tmp / CENTRELINE_GEOJSON, cl, name)
+        write_centreline_gpkg(tmp / CENTRELINE_GPKG, cl, run, est, station_interval_m)
+        files += write_geojson(tmp, cl, run, est, station_interval_m)
         write_centreline_kml(tmp / CENTRELINE_KML, cl, name)
+        files.append(CENTRELINE_KML)
         write_metrics_json(tmp / METRICS_JSON, m, est.quality, est.calibration)
         files.append(METRICS_JSON)
         write_resolved_config(tmp / RESOLVED_CONFIG, resolved_config)

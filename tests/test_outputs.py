@@ -1,5 +1,5 @@
-"""Tests of graphmap.outputs: centreline.csv, GeoJSON (coordinate order lon, lat),
-KML (well-formed XML), metrics.json, atomic output directory."""
+"""Tests of graphmap.outputs: centreline.csv, KML (well-formed XML), metrics.json, atomic
+output directory. The GIS files (centreline.gpkg, the GeoJSON) are tested in test_gis.py."""
 
 from __future__ import annotations
 
@@ -13,8 +13,7 @@ import pytest
 import yaml
 
 from graphmap.evaluate import centreline
-from graphmap.outputs import (KML_NS, centreline_geojson, write_centreline_csv,
-                              write_centreline_geojson, write_centreline_kml, write_method_outputs)
+from graphmap.outputs import KML_NS, write_centreline_csv, write_centreline_kml, write_method_outputs
 from graphmap.results import RobustWeights
 from test_evaluate import FRAME, make_estimate, make_run
 
@@ -46,39 +45,6 @@ def test_centreline_csv_without_sigma_or_crs(tmp_path):
     assert p.read_text().splitlines()[0] == "chainage,t,e,n,u,lat,lon,h"
 
 
-def test_geojson_is_valid_and_lon_lat_ordered(tmp_path):
-    _, cl = _cl()
-    p = write_centreline_geojson(tmp_path / "c.geojson", cl, "run")
-    gj = json.loads(p.read_text())
-    assert gj["type"] == "FeatureCollection"
-    line = gj["features"][0]
-    assert line["type"] == "Feature" and line["geometry"]["type"] == "LineString"
-    coords = np.array(line["geometry"]["coordinates"])
-    assert coords.shape == (len(cl.t_s), 3)
-    # RFC 7946: [longitude, latitude, height]; the site is at lon 121.56 E, lat 29.80 N
-    np.testing.assert_allclose(coords[:, 0], cl.lon_deg, atol=1e-10)
-    np.testing.assert_allclose(coords[:, 1], cl.lat_deg, atol=1e-10)
-    np.testing.assert_allclose(coords[:, 2], cl.h_m, atol=1e-4)
-    assert np.all((coords[:, 0] > 121) & (coords[:, 0] < 122) & (coords[:, 1] > 29) & (coords[:, 1] < 30))
-    props = line["properties"]
-    assert len(props["chainage_m"]) == len(coords) and len(props["sigma_n_m"]) == len(coords)
-    stations = [f for f in gj["features"][1:]]
-    assert all(f["geometry"]["type"] == "Point" and len(f["geometry"]["coordinates"]) == 3 for f in stations)
-    ch = [f["properties"]["chainage_m"] for f in stations]
-    assert ch[0] == 0.0 and ch[-1] == pytest.approx(cl.length_m, abs=1e-4)
-    assert len(stations) == 31  # every metre on 30 m, the end coinciding with 30 m
-    # a station's coordinates are its vertex's
-    i = int(np.argmin(np.abs(cl.chainage_m - ch[5])))
-    assert stations[5]["geometry"]["coordinates"][:2] == pytest.approx([cl.lon_deg[i], cl.lat_deg[i]], abs=1e-10)
-
-
-def test_geojson_no_nan_without_sigma():
-    _, cl = _cl(sigma=None, crs=None)
-    gj = centreline_geojson(cl)
-    assert "sigma_e_m" not in gj["features"][0]["properties"]
-    json.dumps(gj, allow_nan=False)
-
-
 def test_kml_is_well_formed_with_lon_lat_h(tmp_path):
     _, cl = _cl()
     p = write_centreline_kml(tmp_path / "c.kml", cl, "w-pipe <test> & co")
@@ -101,7 +67,8 @@ def test_write_method_outputs_writes_every_deliverable(tmp_path):
     out = write_method_outputs(tmp_path / "out", run, est, {"method": "fg-batch", "k": np.float64(0.5),
                                                             "lever": np.array([0.25, 0.05, 0.03])})
     names = sorted(p.name for p in out.iterdir())
-    assert names == sorted(["centreline.csv", "centreline.geojson", "centreline.kml", "metrics.json",
+    assert names == sorted(["centreline.csv", "centreline.gpkg", "centreline.geojson", "stations.geojson",
+                            "centreline.kml", "metrics.json",
                             "resolved_config.yaml", "report.html", "plan.png", "profile.png",
                             "error_chainage.png", "uncertainty.png", "robust_weights.png"])
     m = json.loads((out / "metrics.json").read_text())
@@ -118,8 +85,8 @@ def test_metrics_json_without_truth_holds_only_the_quality_and_calibration_check
     run = make_run(with_trajectory=False, with_truth_csv=False)
     out = write_method_outputs(tmp_path / "o", run, make_estimate(run), {}, figures=False)
     assert sorted(p.name for p in out.iterdir()) == sorted(
-        ["centreline.csv", "centreline.geojson", "centreline.kml", "metrics.json", "resolved_config.yaml",
-         "report.html"])
+        ["centreline.csv", "centreline.gpkg", "centreline.geojson", "stations.geojson", "centreline.kml",
+         "metrics.json", "resolved_config.yaml", "report.html"])
     # this estimate has no verdict, and no prior on k to check against
     assert json.loads((out / "metrics.json").read_text()) == {"quality": None, "calibration_vs_run_yaml": None}
 
