@@ -88,8 +88,12 @@ gnss:
 output:
   # Projected CRS for easting/northing outputs besides local ENU, as pyproj accepts it
   # ("EPSG:32651" = UTM zone 51N; a bare integer 32651 means EPSG:32651). It must be
-  # a projected CRS. Default: null (local ENU and lat/lon only).
+  # a projected CRS. Default: null (local ENU and lat/lon only). centreline.gpkg is
+  # written in this CRS (in WGS 84, EPSG:4979, without one).
   crs: EPSG:32651
+  # Spacing [m of chainage] of the stations layer of centreline.gpkg and of
+  # stations.geojson (a station every multiple of it, and the end). Default: 1.0.
+  station_interval_m: 1.0
 
 # Optional block. Origin of the local ENU navigation frame n. When absent (default:
 # null) the origin is the entry fix of gnss.csv. All three keys are required here.

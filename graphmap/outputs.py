@@ -7,11 +7,22 @@ replaced as a whole):
 =========================  ==============================================================
 ``centreline.csv``         ``chainage, t, e, n, u, lat, lon, h`` [+ ``sigma_e, sigma_n,
                            sigma_u``] [+ ``easting, northing`` in ``config.output.crs``]
-``centreline.geojson``     RFC 7946 FeatureCollection: one LineString (``[lon, lat, h]``,
-                           WGS84) with per-vertex arrays ``chainage_m``, ``t_s``,
-                           ``sigma_*_m`` in its properties, plus a Point "station" every
-                           ``STATION_INTERVAL_M`` of chainage with its chainage/σ
-``centreline.kml``         KML 2.2 Placemark LineString (``lon,lat,h``), altitude mode absolute
+``centreline.gpkg``        GeoPackage, the file to open in a GIS; three layers, CRS declared:
+                           ``config.output.crs`` (x, y = easting, northing) when given, else
+                           WGS 84 3-D EPSG:4979 (x, y = lon, lat); z = WGS84 ellipsoidal h.
+                           ``centreline`` one LineString Z (vertices as centreline.csv):
+                           run, method, length_m, verdict, maxsig_e/n/u_m; ``stations``
+                           Point Z every ``output.station_interval_m`` of chainage and the
+                           end: chainage_m, t_s, h_m, sigma_e/n/u_m [, easting_m,
+                           northing_m]; ``fixes`` Point Z at each gnss.csv fix: name, t_s,
+                           chainage_m, sigma_*_m, res_e/n/u_m (estimate − fix), norm_res
+                           (``gis_layers``; null = unknown; no depth-of-cover or bend-radius
+                           columns yet)
+``centreline.geojson``     RFC 7946 (GDAL, ``RFC7946=YES``): WGS 84 ``[lon, lat, h]``, the
+                           ``centreline`` layer alone (one LineString, scalar properties)
+``stations.geojson``       the same for the ``stations`` layer (Points)
+``centreline.kml``         KML 2.2 LineString (``lon,lat,h``) and the two ends, in Folders
+                           ``centreline`` / ``ends``, altitude mode absolute
                            (EGM96 heights if PROJ has the geoid grid, else ellipsoidal, said
                            in its description; see ``centreline_kml``)
 ``metrics.json``           always: ``quality`` (the verdict, ``integrity.quality_to_dict``;
@@ -23,6 +34,8 @@ replaced as a whole):
 =========================  ==============================================================
 
 Units: metres, seconds, degrees (lat/lon). Heights are WGS84 ellipsoidal (the KML: see above).
+The GIS files are written by ``graphmap.gis`` (GDAL through pyogrio): one geometry type
+per layer, scalar attributes of at most 10 characters' name (a Shapefile export keeps them).
 """
 
 from __future__ import annotations
