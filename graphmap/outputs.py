@@ -21,8 +21,8 @@ replaced as a whole):
 ``centreline.geojson``     RFC 7946 (GDAL, ``RFC7946=YES``): WGS 84 ``[lon, lat, h]``, the
                            ``centreline`` layer alone (one LineString, scalar properties)
 ``stations.geojson``       the same for the ``stations`` layer (Points)
-``centreline.kml``         KML 2.2 LineString (``lon,lat,h``) and the two ends, in Folders
-                           ``centreline`` / ``ends``, altitude mode absolute
+``centreline.kml``         KML 2.2 LineString (``lon,lat,h``) and the two ends (in a Folder
+                           ``ends``: GDAL reads two layers), altitude mode absolute
                            (EGM96 heights if PROJ has the geoid grid, else ellipsoidal, said
                            in its description; see ``centreline_kml``)
 ``metrics.json``           always: ``quality`` (the verdict, ``integrity.quality_to_dict``;
@@ -254,10 +254,7 @@ def centreline_kml(cl: Centreline, run_name: str = "") -> str:
     ls = ET.SubElement(style, q("LineStyle"))
     ET.SubElement(ls, q("color")).text = "ff0000ff"  # aabbggrr: red
     ET.SubElement(ls, q("width")).text = "3"
-    # one Folder per geometry type: GDAL reads them as two layers, a line and points
-    folder = ET.SubElement(doc, q("Folder"))
-    ET.SubElement(folder, q("name")).text = "centreline"
-    pm = ET.SubElement(folder, q("Placemark"))
+    pm = ET.SubElement(doc, q("Placemark"))
     ET.SubElement(pm, q("name")).text = f"centreline ({cl.method})"
     ET.SubElement(pm, q("description")).text = (
         f"Estimated pipe centreline, {cl.length_m:.2f} m of chainage; {height_note}.")
@@ -266,6 +263,7 @@ def centreline_kml(cl: Centreline, run_name: str = "") -> str:
     ET.SubElement(line, q("altitudeMode")).text = "absolute"
     ET.SubElement(line, q("coordinates")).text = " ".join(
         f"{lo:.10f},{la:.10f},{h:.4f}" for lo, la, h in zip(cl.lon_deg, cl.lat_deg, heights))
+    # the ends in a Folder: GDAL reads the document as two layers, the line and the points
     ends = ET.SubElement(doc, q("Folder"))
     ET.SubElement(ends, q("name")).text = "ends"
     for label, i in (("start", 0), ("end", len(cl.t_s) - 1)):

@@ -160,13 +160,13 @@ def test_geojson_rfc7946_one_geometry_type_per_file_scalar_properties(tmp_path, 
 
 # --- KML --------------------------------------------------------------------------------
 def test_kml_reads_through_gdal_as_a_line_and_points_at_absolute_altitude(tmp_path, no_warnings):
-    _, out = _outputs(tmp_path)
+    run, out = _outputs(tmp_path)
     csvc = _csv(out)
     layers = [tuple(x)[0] for x in pyogrio.list_layers(out / "centreline.kml")]
-    assert layers == ["centreline", "ends"]
-    meta, geoms, cols = _read(out / "centreline.kml", "centreline")
+    assert layers == [f"{run.config.name} — fg-batch", "ends"]  # the document's line, the ends' Folder
+    meta, geoms, cols = _read(out / "centreline.kml", layers[0])
     assert meta["crs"] == "EPSG:4326" and len(geoms) == 1 and list(cols["altitudeMode"]) == ["absolute"]
-    xyz = _coords(geoms[0])
+    xyz = _coords(geoms[0])  # a LineString Z
     np.testing.assert_allclose(xyz[:, 0], csvc["lon"], atol=1e-8)
     np.testing.assert_allclose(xyz[:, 1], csvc["lat"], atol=1e-8)
     assert "ellipsoidal" in cols["description"][0]  # the height reference is said
