@@ -133,9 +133,11 @@ def gis_layers(cl: Centreline, run: Run, est: TrajectoryEstimate, *, geographic:
     sig = cl.sigma_p_n_m
     nan3 = np.full(3, np.nan)
     max_sig = nan3 if sig is None or not len(sig) else np.nanmax(sig, axis=0)
+    vertices = _xyz(cl.lon_deg, cl.lat_deg, cl.h_m, cl.easting_m, cl.northing_m, geographic)
+    if len(vertices) == 1:  # an estimate that never moved: a zero-length line, still a line
+        vertices = np.repeat(vertices, 2, axis=0)
     line = Layer(
-        "centreline", "LineString Z",
-        [_xyz(cl.lon_deg, cl.lat_deg, cl.h_m, cl.easting_m, cl.northing_m, geographic)],
+        "centreline", "LineString Z", [vertices],
         {"run": [run.config.name], "method": [cl.method], "length_m": [_r(cl.length_m)],
          "verdict": [None if est.quality is None else est.quality.verdict],
          "maxsig_e_m": [_r(max_sig[0])], "maxsig_n_m": [_r(max_sig[1])], "maxsig_u_m": [_r(max_sig[2])],
