@@ -98,23 +98,38 @@ def estimate(run: Run, method: str, options: EkfOptions | None = None) -> Trajec
     align = alignment.coarse_alignment(run, frame)
     windows = alignment.stationary_windows(run)
     setup = _forward_setup(run, frame, align, windows, variant, options)
+    rts = variant.forward_backward and options.smoother == "rts"
+    if variant.forward_backward:
+        setup = dataclasses.replace(setup, smoother_record=True, covariance_substeps=not rts)
     out = filters.run_filter(setup)
-    P = filters.covariance_at(out, out.t_s)
     notes = [f"heading seeded from the entry->exit geometry: "
              f"{np.degrees(euler_from_R_nb(align.R_nb)[2]):.2f} deg"]
-    if variant.forward_backward:
-        out, P = _forward_backward(run, frame, align, windows, setup, out)
+    if rts:
+        out = filters.rts_smooth(out)
+        P_pos = filters.position_covariance_at(out, out.t_s)
         if variant.n_states > model.N_MOUNT and options.scale_error_restart:
             k_first = float(out.scale_error)
             setup = dataclasses.replace(setup, scale_error=k_first)
-            out, P = _forward_backward(run, frame, align, windows, setup, filters.run_filter(setup))
+            out = filters.rts_smooth(filters.run_filter(setup))
+            P_pos = filters.position_covariance_at(out, out.t_s)
+            notes.append(f"odometer scale error: the pass run again from the smoothed k = "
+                         f"{100 * k_first:+.2f} % (run.yaml: {100 * run.config.odometer.scale_error:+.2f} %)")
+        notes.append("smoother: Rauch-Tung-Striebel over the forward pass (both pipe-end fixes)")
+    elif variant.forward_backward:
+        out, P_pos = _forward_backward(run, frame, align, windows, setup, out)
+        if variant.n_states > model.N_MOUNT and options.scale_error_restart:
+            k_first = float(out.scale_error)
+            setup = dataclasses.replace(setup, scale_error=k_first)
+            out, P_pos = _forward_backward(run, frame, align, windows, setup, filters.run_filter(setup))
             notes.append(f"odometer scale error: both passes run again from the first fusion's k = "
                          f"{100 * k_first:+.2f} % (run.yaml: {100 * run.config.odometer.scale_error:+.2f} %)")
         notes.append("forward-backward: two-filter (Fraser-Potter) fusion of attitude, position, mount "
                      "and odometer scale error (jointly) and velocity")
+    else:
+        P_pos = filters.position_covariance_at(out, out.t_s)
     runtime = time.perf_counter() - t0
     log.info("%s: %d epochs in %.2f s", method, len(out.t_s), runtime)
-    est = _to_estimate(method, frame, out, P, run, variant, windows, runtime, tuple(notes),
+    est = _to_estimate(method, frame, out, P_pos, run, variant, windows, runtime, tuple(notes),
                        options.scale_error_prior_sigma(run.config.odometer.scale_error_sigma))
     return dataclasses.replace(est, quality=assess_filter(est, options.mount_sigma_rad))
 
@@ -219,9 +234,14 @@ def _forward_backward(run: Run, frame: LocalFrame, align: alignment.Alignment, w
     start, gyro_bias, accel_bias = _backward_start(run, frame, align, windows)
     gnss = tuple(dataclasses.replace(g, t_apply_s=start.t_s if g.name == "exit" else -align.t_s)
                  for g in setup.gnss)
-    backward = filters.unreverse_output(filters.run_filter(
-        filters.reverse_setup(setup, start, gyro_bias, accel_bias, gnss)))
-    return filters.combine(forward, backward)
+    backward = filters.run_filter(filters.reverse_setup(setup, start, gyro_bias, accel_bias, gnss))
+    if setup.options.interval_corrections:
+        forward, backward = filters.rts_smooth(forward, lag_one=True), filters.rts_smooth(backward, lag_one=True)
+    anchors = None
+    if setup.options.interval_corrections:  # the fusion at the update epochs, its correction interpolated
+        idx = forward.smoother.index
+        anchors = idx
+    return filters.combine(forward, filters.unreverse_output(backward), anchors=anchors)
 
 
 def _backward_start(run: Run, frame: LocalFrame, align: alignment.Alignment,
@@ -247,14 +267,14 @@ def _backward_start(run: Run, frame: LocalFrame, align: alignment.Alignment,
 
 
 # --- output ----------------------------------------------------------------------------
-def _to_estimate(method: str, frame: LocalFrame, out: filters.FilterOutput, P: np.ndarray, run: Run,
+def _to_estimate(method: str, frame: LocalFrame, out: filters.FilterOutput, P_pos_ned: np.ndarray, run: Run,
                  variant: _Variant, windows, runtime_s: float, notes: tuple[str, ...],
                  stated_k_sigma: float | None = None) -> TrajectoryEstimate:
     p_n = frame.geodetic_to_enu(np.degrees(out.lat_rad), np.degrees(out.lon_rad), out.h_m)
     R_n_ned = frame.R_n_local_at(p_n) @ R_ENU_FROM_NED  # n <- local ENU <- local NED
     v_n = np.einsum("kij,kj->ki", R_n_ned, out.v_ned_m_per_s)
     R_nb = R_n_ned @ out.R_ned_b
-    P_pos = R_n_ned @ P[:, model.POS, model.POS] @ np.swapaxes(R_n_ned, -1, -2)
+    P_pos = R_n_ned @ P_pos_ned @ np.swapaxes(R_n_ned, -1, -2)
     sigma = np.sqrt(np.clip(np.diagonal(P_pos, axis1=-2, axis2=-1), 0.0, None))
     calibration = None
     if variant.n_states > model.N_NAV:

@@ -35,6 +35,7 @@ heading seed (counted twice), and the fusion is linear about the forward pass.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass, field
 
@@ -95,6 +96,37 @@ class FilterSetup:
     #                           scale state's initial nominal value (n_states 18, 19)
     metres_per_pulse: float = 0.0  # pulse length (the quantisation state, n_states 19)
     odo_jitter_var_m2_per_s: float = 0.0  # white wheel-distance noise density^2 (n_states 19)
+    smoother_record: bool = False  # keep what rts_smooth needs, at the update epochs only
+    covariance_substeps: bool = True  # record the covariance at the sub-steps too (the two-filter
+    #                                   fusion's gains; the RTS pass needs the update epochs only)
+
+
+@dataclass(frozen=True)
+class _Event:
+    """One correction at an update epoch, as the RTS pass needs it: the error of the
+    variables before it (``pre``) from the error of those after it (``post``),
+    e_pre = A e_post + dx (A None: the same variables, A = I), with the conditional
+    covariance ``Sigma`` of the variables the event marginalised (None: none)."""
+
+    dx: np.ndarray
+    A: np.ndarray | None = None
+    Sigma: np.ndarray | None = None
+    interval: bool = True  # a measurement about the interval before the epoch (odometer, ZUPT); False: a fix
+
+
+@dataclass(frozen=True)
+class SmootherRecord:
+    """Per update interval k (epoch k -> k+1): the covariance after epoch k's updates,
+    the interval's transition matrix (product of the sub-steps), the predicted
+    covariance at epoch k+1 and epoch k+1's corrections. O(n^2) per update epoch
+    (1 s), not per sample: 1 km at 0.3 m/s is ~3 300 epochs, ~30 MB for 19 states."""
+
+    t_s: np.ndarray  # (U+1,) update epochs (the first: the start)
+    index: np.ndarray  # (U+1,) their sample index in FilterOutput.t_s
+    P_plus: list  # U+1 (n, n): after each epoch's corrections
+    phi: list  # U (n, n)
+    P_minus: list  # U (n, n): predicted, before epoch k+1's corrections
+    events: list  # U lists of _Event
 
 
 @dataclass(frozen=True)
@@ -121,6 +153,9 @@ class FilterOutput:
     scale_hist: np.ndarray  # (C,) nominal odometer scale error k at the covariance epochs
     scale_error: float  # final k
     scale_error_sigma: float  # its sigma (0 when k is not a state)
+    smoother: SmootherRecord | None = None  # FilterSetup.smoother_record
+    mount_nominal_rad: np.ndarray | None = None  # (U+1, 2) nominal mount at the update epochs (smoother_record)
+    scale_nominal: np.ndarray | None = None  # (U+1,) nominal k at the update epochs (smoother_record)
 
 
 # --- the mutable state of one pass --------------------------------------------------
@@ -134,6 +169,11 @@ class _State:
     scale: float = 0.0  # nominal odometer scale error k (a state with n_states 18, 19)
     quant: float = 0.0  # nominal uncounted wheel distance at the latest odometer update [m]
     rejected_streak: int = 0  # consecutive odometer updates the IGG weighting rejected
+    events: list | None = None  # corrections of the current epoch, for the RTS pass (None: not kept)
+
+    def note(self, event: "_Event") -> None:
+        if self.events is not None:
+            self.events.append(event)
 
     def correct(self, dx: np.ndarray) -> None:
         """Feed an error-state estimate back (model.py's sign conventions)."""
@@ -157,6 +197,12 @@ class _State:
         between, e.g. into a still window): prior mean mpp/2, sigma mpp/sqrt(12)."""
         if len(self.P) > model.N_SCALE:
             self.quant = 0.5 * metres_per_pulse
+            if self.events is not None:  # the old q is marginalised, a new independent one takes its slot
+                n = len(self.P)
+                P_aug = np.zeros((n + 1, n + 1))
+                P_aug[:n, :n] = self.P
+                P_aug[n, n] = metres_per_pulse**2 / 12.0
+                self.note(_marginalising_event(P_aug, np.zeros(n), np.r_[0:QUANT, n]))
             self.P[QUANT, :] = 0.0
             self.P[:, QUANT] = 0.0
             self.P[QUANT, QUANT] = metres_per_pulse**2 / 12.0
@@ -225,33 +271,82 @@ def run_filter(setup: FilterSetup) -> FilterOutput:
     st = _State(setup.start, setup.accel_bias_b_m_per_s2.copy(), setup.gyro_bias_b_rad_per_s.copy(),
                 np.zeros(2), setup.P0.copy(), float(setup.scale_error), 0.5 * setup.metres_per_pulse)
     rec = _Recorder()
+    sm = _SmootherLists() if setup.smoother_record else None
     pending = sorted(setup.gnss, key=lambda g: g.t_apply_s)
     pending = _apply_due_gnss(st, setup, pending, st.nav.t_s)
     rec.nav(st.nav)
     rec.covariance(st.nav.t_s, st)
+    if sm is not None:
+        sm.epoch(st, 0)
     while i < len(t) - 1:
         j = min(i + n_update, len(t) - 1)
-        block, F_interval = _predict(st, setup, i, j, n_cov, rec)
+        block, F_interval, phi = _predict(st, setup, i, j, n_cov, rec, setup.covariance_substeps)
+        if sm is not None:
+            sm.phi.append(phi)
+            sm.P_minus.append(st.P.copy())
+            st.events = []
         _measure(st, setup, block, F_interval, rec)
         pending = _apply_due_gnss(st, setup, pending, st.nav.t_s)
         rec.nav(st.nav)
         rec.covariance(st.nav.t_s, st)
+        if sm is not None:
+            sm.events.append(st.events)
+            st.events = None
+            sm.epoch(st, sum(len(a) for a in rec.t) - 1)
         i = j
     for g in pending:
         log.warning("GNSS fix %r at %.1f s was never reached by the filter", g.name, g.t_apply_s)
-    return rec.finish(st)
+    out = rec.finish(st)
+    if sm is None:
+        return out
+    return dataclasses.replace(out, smoother=SmootherRecord(np.array(sm.t), np.array(sm.index), sm.P_plus,
+                                                           sm.phi, sm.P_minus, sm.events),
+                               mount_nominal_rad=np.array(sm.mount), scale_nominal=np.array(sm.scale))
+
+
+@dataclass
+class _SmootherLists:
+    t: list = field(default_factory=list)
+    index: list = field(default_factory=list)
+    P_plus: list = field(default_factory=list)
+    phi: list = field(default_factory=list)
+    P_minus: list = field(default_factory=list)
+    events: list = field(default_factory=list)
+    mount: list = field(default_factory=list)
+    scale: list = field(default_factory=list)
+
+    def epoch(self, st: _State, index: int) -> None:
+        self.t.append(st.nav.t_s)
+        self.index.append(index)
+        self.P_plus.append(st.P.copy())
+        self.mount.append(st.mount.copy())
+        self.scale.append(st.scale)
+
+
+def _marginalising_event(P_aug: np.ndarray, dx_pre: np.ndarray, keep: np.ndarray) -> _Event:
+    """The event of an update over the augmented variables (the first len(dx_pre) are
+    those before it) after which only ``keep`` remain: e_pre = A e_keep + dx_pre with
+    A = P[pre, keep] P[keep, keep]^-1 and Sigma the conditional covariance of pre."""
+    pre = np.arange(len(dx_pre))
+    P_kk = P_aug[np.ix_(keep, keep)]
+    P_pk = P_aug[np.ix_(pre, keep)]
+    A = np.linalg.solve(P_kk, P_pk.T).T
+    Sigma = P_aug[np.ix_(pre, pre)] - A @ P_pk.T
+    return _Event(np.asarray(dx_pre, float), A, 0.5 * (Sigma + Sigma.T))
 
 
 def _predict(st: _State, setup: FilterSetup, i: int, j: int, n_cov: int,
-             rec: _Recorder) -> tuple[NavBlock, np.ndarray]:
+             rec: _Recorder, record_substeps: bool = True) -> tuple[NavBlock, np.ndarray, np.ndarray]:
     """Mechanise samples i..j and propagate the covariance in sub-steps. Returns the
-    block and the error dynamics F averaged over the interval."""
+    block, the error dynamics F averaged over the interval and the interval's
+    transition matrix (the product of the sub-steps')."""
     sl = slice(i, j + 1)
     block = propagate(st.nav, setup.t_s[sl], setup.omega_b_rad_per_s[sl] - st.b_g,
                       setup.f_b_m_per_s2[sl] - st.b_a, setup.earth)
     g = gravity_ned(st.nav.lat_rad, st.nav.h_m)[2]
     K = len(block.t_s)
     F_sum = np.zeros_like(st.P)
+    phi_interval = np.eye(len(st.P))
     t_prev = st.nav.t_s
     for a in range(0, K, n_cov):
         b = min(a + n_cov, K)
@@ -262,13 +357,14 @@ def _predict(st: _State, setup: FilterSetup, i: int, j: int, n_cov: int,
         step = float(block.t_s[b - 1] - t_prev)
         phi, Qd = model.discretise(F, setup.q_psd, step)
         st.P = kalman.predict_covariance(st.P, phi, Qd)
+        phi_interval = phi @ phi_interval
         F_sum += F * step
         t_prev = float(block.t_s[b - 1])
-        if b < K:
+        if b < K and record_substeps:
             rec.covariance(t_prev, st)
     st.nav = block.state()
     rec.block(block)
-    return block, F_sum / max(t_prev - float(setup.t_s[i]), 1e-12)
+    return block, F_sum / max(t_prev - float(setup.t_s[i]), 1e-12), phi_interval
 
 
 def _in_windows(t_s: float, windows) -> bool:
@@ -282,7 +378,11 @@ def _measure(st: _State, setup: FilterSetup, block: NavBlock, F_interval: np.nda
         h, H = model.zupt_model(st.nav.v_ned_m_per_s, setup.n_states)
         noise = np.full(3, setup.options.zupt_noise_m_per_s**2)
         upd = kalman.update(st.P, H, -h, noise)
+        st.note(_Event(upd.dx))
+        st.P = upd.P
+        st.correct(upd.dx)
         st.reset_quantisation(setup.metres_per_pulse)
+        return
     else:
         upd = _odometer_update(st, setup, block, F_interval, rec)
         if upd is None:
@@ -354,8 +454,11 @@ def _odometer_update(st: _State, setup: FilterSetup, block: NavBlock, F_interval
     rec.odo_z.append(z_std)
     upd = kalman.update(P, H, residual, noise, weight)
     if not quantised:
+        st.note(_Event(upd.dx))
         return upd
     keep = np.r_[0:QUANT, n]  # marginalise q_start; q_end takes its slot
+    if st.events is not None:
+        st.note(_marginalising_event(upd.P, upd.dx[:n], keep))
     st.quant = 0.5 * setup.metres_per_pulse  # q_end's nominal, corrected by dx[QUANT] in correct()
     return kalman.Update(upd.dx[keep], upd.P[np.ix_(keep, keep)], upd.standardised_residual, upd.weight)
 
@@ -394,6 +497,7 @@ def _apply_due_gnss(st: _State, setup: FilterSetup, pending: list, t_s: float) -
         h, H = model.gnss_position_model(n.R_ned_b, setup.gnss_lever_b_m, setup.n_states)
         offset = model.ned_offset_m(g.lat_rad, g.lon_rad, g.h_m, n.lat_rad, n.lon_rad, n.h_m)
         upd = kalman.update(st.P, H, offset - h, g.sigma_ned_m**2)
+        st.note(_Event(upd.dx, interval=False))
         log.debug("GNSS %s at %.2f s: residual %s m", g.name, t_s, np.round(offset - h, 3))
         st.P = upd.P
         st.correct(upd.dx)
@@ -420,7 +524,8 @@ def reverse_setup(setup: FilterSetup, start: NavState, gyro_bias_b_rad_per_s: np
         robust=setup.robust, odo_lever_b_m=setup.odo_lever_b_m, gnss_lever_b_m=setup.gnss_lever_b_m,
         q_psd=setup.q_psd, bias_tau_s=setup.bias_tau_s, odo_noise_m_per_s=setup.odo_noise_m_per_s,
         options=setup.options, earth=setup.earth.reversed(), scale_error=setup.scale_error,
-        metres_per_pulse=setup.metres_per_pulse, odo_jitter_var_m2_per_s=setup.odo_jitter_var_m2_per_s)
+        metres_per_pulse=setup.metres_per_pulse, odo_jitter_var_m2_per_s=setup.odo_jitter_var_m2_per_s,
+        smoother_record=setup.smoother_record, covariance_substeps=setup.covariance_substeps)
 
 
 def unreverse_output(out: FilterOutput) -> FilterOutput:
@@ -452,68 +557,238 @@ def _cov_index(out: FilterOutput, t_s: np.ndarray, backward: bool = False) -> np
     return np.clip(k, 0, len(out.cov_t_s) - 1)
 
 
-def combine(forward: FilterOutput, backward: FilterOutput) -> tuple[FilterOutput, np.ndarray]:
+def _covariance_interpolated(out: FilterOutput, t_s: np.ndarray) -> np.ndarray:
+    """The pass's covariance linearly interpolated in time between its covariance epochs
+    (K, n, n). Held from one epoch to the next instead, the fusion gain steps at every
+    0.1 s epoch and with it the fused track, by the gain's change times the passes'
+    difference (~1 mm per step on the reference W: +2-4 % of centreline length)."""
+    c = out.cov_t_s
+    j = np.clip(np.searchsorted(c, t_s, side="right") - 1, 0, len(c) - 1)
+    j1 = np.minimum(j + 1, len(c) - 1)
+    span = c[j1] - c[j]
+    w = np.where(span > 0, (t_s - c[j]) / np.where(span > 0, span, 1.0), 0.0).clip(0.0, 1.0)
+    return (1.0 - w)[:, None, None] * out.P[j] + w[:, None, None] * out.P[j1]
+
+
+def combine(forward: FilterOutput, backward: FilterOutput,
+            chunk: int = 20_000, interpolate: bool = True, anchors: np.ndarray | None = None) -> tuple[FilterOutput, np.ndarray]:
     """Two-filter (Fraser-Potter) fusion of a forward pass and an unreversed backward
     pass at the forward pass's epochs. Where the backward pass has no estimate the
-    forward one is kept. Returns the fused output (its final mount: the fused value
-    with the smallest variance) and the fused error-state covariances at the forward
-    epochs (K, n, n; only the fused blocks are updated)."""
+    forward one is kept. Returns the fused output (its final mount and k: the fused
+    values with the smallest variance; its covariances: the fused ones at the forward
+    pass's covariance epochs) and the fused position covariance at every forward
+    epoch (K, 3, 3). Works through the epochs in chunks of ``chunk``, so no (K, n, n)
+    array is ever held (1 km: ~330 000 epochs x 19 x 19 doubles = 1 GB each)."""
     n = forward.P.shape[-1]
     # + mount pitch, heading, scale error (not the quantisation: each pass's own bookkeeping)
     joint = np.concatenate([_JOINT, np.arange(model.N_NAV, min(n, model.N_SCALE))])
-    i_f = _cov_index(forward, forward.t_s)
+    i_f_all = _cov_index(forward, forward.t_s)
     t_b = backward.t_s
     idx_c = np.clip(np.searchsorted(t_b, forward.t_s), 0, len(t_b) - 1)
-    both = np.abs(t_b[idx_c] - forward.t_s) < 1e-6
-    k_f, k_b = np.flatnonzero(both), idx_c[both]
-    i_b = _cov_index(backward, t_b[k_b], backward=True)
-    P_f, P_b = forward.P[i_f], backward.P[i_b]
-
-    # d = x_f - x_b, the difference of the two passes' error states (model.py signs:
-    # estimate - truth for attitude, velocity, position; truth - estimate for the mount and k)
-    d = np.zeros((len(k_f), n))
-    d[:, ATT] = matrix_to_rotvec(forward.R_ned_b[k_f] @ np.swapaxes(backward.R_ned_b[k_b], -1, -2))
-    d[:, VEL] = forward.v_ned_m_per_s[k_f] - backward.v_ned_m_per_s[k_b]
-    lat_f, h_f = forward.lat_rad[k_f], forward.h_m[k_f]
-    r_n, r_e = radii_of_curvature_m(lat_f)
-    d[:, 6] = (lat_f - backward.lat_rad[k_b]) * (r_n + h_f)
-    d[:, 7] = (forward.lon_rad[k_f] - backward.lon_rad[k_b]) * (r_e + h_f) * np.cos(lat_f)
-    d[:, 8] = -(h_f - backward.h_m[k_b])
-    if n > model.N_NAV:
-        d[:, MOUNT] = backward.mount_hist_rad[i_b] - forward.mount_hist_rad[i_f[k_f]]
-    if n > model.N_MOUNT:
-        d[:, SCALE] = backward.scale_hist[i_b] - forward.scale_hist[i_f[k_f]]
-
-    x = np.zeros_like(d)
-    P_s = P_f.copy()
-    for group in (joint, _VELOCITY):
-        ix = np.ix_(group, group)
-        Pf_g, Pb_g = P_f[k_f][(slice(None),) + ix], P_b[(slice(None),) + ix]
-        gain = np.linalg.solve(Pf_g + Pb_g, Pf_g).transpose(0, 2, 1)  # P_f S^-1 (S, P_f symmetric)
-        x[:, group] = np.einsum("kij,kj->ki", gain, d[:, group])
-        P_s[np.ix_(k_f, group, group)] = Pf_g - gain @ Pf_g
-
+    both_all = np.abs(t_b[idx_c] - forward.t_s) < 1e-6
+    if anchors is not None:  # evaluate the fusion at these samples only, the correction interpolated between
+        sel = np.zeros(len(forward.t_s), bool)
+        sel[anchors] = True
+        both_all &= sel
+        x_all = np.full((len(forward.t_s), n), np.nan)
     lat, lon, h = forward.lat_rad.copy(), forward.lon_rad.copy(), forward.h_m.copy()
     v, R = forward.v_ned_m_per_s.copy(), forward.R_ned_b.copy()
-    R[k_f] = rotvec_to_matrix(-x[:, ATT]) @ R[k_f]
-    v[k_f] -= x[:, VEL]
-    lat[k_f] -= x[:, 6] / (r_n + h_f)
-    lon[k_f] -= x[:, 7] / ((r_e + h_f) * np.cos(lat_f))
-    h[k_f] += x[:, 8]
-    mount, mount_sigma = forward.mount_rad, forward.mount_sigma_rad
-    if n > model.N_NAV and len(k_f):
-        var = np.diagonal(P_s[k_f][:, MOUNT, MOUNT], axis1=-2, axis2=-1)
-        best = int(np.argmin(var.sum(axis=1)))
-        mount = forward.mount_hist_rad[i_f[k_f[best]]] + x[best, MOUNT]
-        mount_sigma = np.sqrt(var[best])
-    scale, scale_sigma = forward.scale_error, forward.scale_error_sigma
-    if n > model.N_MOUNT and len(k_f):
-        var_k = P_s[k_f, SCALE, SCALE]
-        best = int(np.argmin(var_k))
-        scale = float(forward.scale_hist[i_f[k_f[best]]] + x[best, SCALE])
-        scale_sigma = float(np.sqrt(var_k[best]))
-    fused = FilterOutput(forward.t_s, lat, lon, h, v, R, forward.t_s, P_s, forward.mount_hist_rad[i_f],
-                         forward.odo_t_s, forward.odo_weight, forward.odo_standardised_residual, mount,
-                         mount_sigma, forward.gyro_bias_b_rad_per_s, forward.accel_bias_b_m_per_s2,
-                         forward.scale_hist[i_f], scale, scale_sigma)
-    return fused, P_s
+    P_pos = forward.P[:, POS, POS][i_f_all]
+    # the fused covariance at the forward covariance epochs (the samples where each is recorded)
+    cov_sample = np.clip(np.searchsorted(forward.t_s, forward.cov_t_s - 1e-9), 0, len(forward.t_s) - 1)
+    P_cov = forward.P.copy()
+    best_mount = (np.inf, forward.mount_rad, forward.mount_sigma_rad)
+    best_scale = (np.inf, forward.scale_error, forward.scale_error_sigma)
+    for c0 in range(0, len(forward.t_s), chunk):
+        sl = slice(c0, min(c0 + chunk, len(forward.t_s)))
+        k_f = c0 + np.flatnonzero(both_all[sl])
+        if not len(k_f):
+            continue
+        k_b = idx_c[k_f]
+        i_f = i_f_all[k_f]
+        i_b = _cov_index(backward, t_b[k_b], backward=True)
+        if interpolate:
+            P_f, P_b = _covariance_interpolated(forward, forward.t_s[k_f]), _covariance_interpolated(backward, t_b[k_b])
+        else:
+            P_f, P_b = forward.P[i_f], backward.P[i_b]
+        # d = x_f - x_b, the difference of the two passes' error states (model.py signs:
+        # estimate - truth for attitude, velocity, position; truth - estimate for the mount and k)
+        d = np.zeros((len(k_f), n))
+        d[:, ATT] = matrix_to_rotvec(forward.R_ned_b[k_f] @ np.swapaxes(backward.R_ned_b[k_b], -1, -2))
+        d[:, VEL] = forward.v_ned_m_per_s[k_f] - backward.v_ned_m_per_s[k_b]
+        lat_f, h_f = forward.lat_rad[k_f], forward.h_m[k_f]
+        r_n, r_e = radii_of_curvature_m(lat_f)
+        d[:, 6] = (lat_f - backward.lat_rad[k_b]) * (r_n + h_f)
+        d[:, 7] = (forward.lon_rad[k_f] - backward.lon_rad[k_b]) * (r_e + h_f) * np.cos(lat_f)
+        d[:, 8] = -(h_f - backward.h_m[k_b])
+        if n > model.N_NAV:
+            d[:, MOUNT] = backward.mount_hist_rad[i_b] - forward.mount_hist_rad[i_f]
+        if n > model.N_MOUNT:
+            d[:, SCALE] = backward.scale_hist[i_b] - forward.scale_hist[i_f]
+        x = np.zeros_like(d)
+        P_s = P_f.copy()
+        for group in (joint, _VELOCITY):
+            ix = np.ix_(group, group)
+            Pf_g, Pb_g = P_f[(slice(None),) + ix], P_b[(slice(None),) + ix]
+            gain = np.linalg.solve(Pf_g + Pb_g, Pf_g).transpose(0, 2, 1)  # P_f S^-1 (S, P_f symmetric)
+            x[:, group] = np.einsum("kij,kj->ki", gain, d[:, group])
+            P_s[(slice(None),) + ix] = Pf_g - gain @ Pf_g
+        if anchors is not None:
+            x_all[k_f] = x
+        else:
+            R[k_f] = rotvec_to_matrix(-x[:, ATT]) @ R[k_f]
+            v[k_f] -= x[:, VEL]
+            lat[k_f] -= x[:, 6] / (r_n + h_f)
+            lon[k_f] -= x[:, 7] / ((r_e + h_f) * np.cos(lat_f))
+            h[k_f] += x[:, 8]
+        P_pos[k_f] = P_s[:, POS, POS]
+        at_cov = np.isin(k_f, cov_sample)
+        if np.any(at_cov):
+            P_cov[np.searchsorted(cov_sample, k_f[at_cov])] = P_s[at_cov]
+        if n > model.N_NAV:
+            var = np.diagonal(P_s[:, MOUNT, MOUNT], axis1=-2, axis2=-1).sum(axis=1)
+            j = int(np.argmin(var))
+            if var[j] < best_mount[0]:
+                best_mount = (var[j], forward.mount_hist_rad[i_f[j]] + x[j, MOUNT],
+                              np.sqrt(np.diagonal(P_s[j, MOUNT, MOUNT])))
+        if n > model.N_MOUNT:
+            var_k = P_s[:, SCALE, SCALE]
+            j = int(np.argmin(var_k))
+            if var_k[j] < best_scale[0]:
+                best_scale = (var_k[j], float(forward.scale_hist[i_f[j]] + x[j, SCALE]), float(np.sqrt(var_k[j])))
+    if anchors is not None:
+        ok = np.flatnonzero(~np.isnan(x_all[:, 0]))
+        if len(ok):
+            inside = np.arange(ok[0], ok[-1] + 1)
+            x = np.column_stack([np.interp(inside, ok, x_all[ok, j]) for j in range(9)])
+            P_pos[inside] = np.stack([[np.interp(inside, ok, P_pos[ok, a, b]) for b in range(3)]
+                                      for a in range(3)]).transpose(2, 0, 1)
+            r_n, r_e = radii_of_curvature_m(lat[inside])
+            R[inside] = rotvec_to_matrix(-x[:, ATT]) @ R[inside]
+            v[inside] -= x[:, VEL]
+            lat[inside] -= x[:, 6] / (r_n + h[inside])
+            lon[inside] -= x[:, 7] / ((r_e + h[inside]) * np.cos(forward.lat_rad[inside]))
+            h[inside] += x[:, 8]
+    fused = FilterOutput(forward.t_s, lat, lon, h, v, R, forward.cov_t_s, P_cov, forward.mount_hist_rad,
+                         forward.odo_t_s, forward.odo_weight, forward.odo_standardised_residual,
+                         best_mount[1], best_mount[2], forward.gyro_bias_b_rad_per_s,
+                         forward.accel_bias_b_m_per_s2, forward.scale_hist, best_scale[1], best_scale[2])
+    return fused, P_pos
+
+
+# --- Rauch-Tung-Striebel smoother ----------------------------------------------------------
+def rts_smooth(out: FilterOutput, lag_one: bool = False) -> FilterOutput:
+    """The RTS smoother of one pass run with ``FilterSetup.smoother_record`` (closed-loop
+    error-state form, e.g. Groves 2013 Section 3.4.2 with the feedback of every update
+    undone: the error before an epoch's corrections is e^- = e^+ + dx, to first order).
+
+    Backward over the update intervals k = U-1 .. 0, from the filtered end (e_s = 0):
+    the smoothed error before epoch k+1's corrections, e_s^- = A e_s + dx through that
+    epoch's events in reverse (A = I unless an event marginalised a quantisation
+    state; then its smoothed error from the kept variables), and
+    e_s(k) = C e_s^-(k+1), C = P_k^+ Phi^T (P_{k+1}^-)^-1,
+    P_s(k) = P_k^+ + C (P_s^-(k+1) - P_{k+1}^-) C^T.
+    Only the update epochs' matrices are kept (no per-sample or per-sub-step covariance
+    history); inside an interval, where no measurement falls, the smoothed error goes
+    from e_s(k) to e_s^-(k+1): linear for attitude and velocity, cubic Hermite for
+    position with the velocity errors as its slopes (dp' = dv), so the smoothed track
+    is continuous through the corrections (their steps are what the filter's output
+    has at every update). Returns the pass with the nominal states corrected, the
+    smoothed covariance at the update epochs (``cov_t_s``) and the smoothed mount and
+    odometer scale error (random constants: one value).
+
+    ``lag_one=True``: each interval is smoothed with its own end's corrections only
+    (e_s(k) = 0 after epoch k, e_s^-(k+1) = epoch k+1's corrections; the exit fix's too:
+    kept as a step it adds its whole size to the track's length): the odometer
+    update is the mean speed over the interval, so its correction belongs to the
+    whole interval, not only to the samples after it. The pass's output is then
+    continuous through its updates, its covariances (the filter's, at the
+    covariance epochs) and estimates otherwise the filter's; this is what
+    the forward-backward fusion takes from each pass."""
+    rec = out.smoother
+    if rec is not None and lag_one:
+        return _lag_one(out, rec)
+    if rec is None:
+        raise ValueError("rts_smooth needs a pass run with FilterSetup.smoother_record")
+    U = len(rec.phi)
+    n = rec.P_plus[0].shape[0]
+    e_plus = np.zeros((U + 1, n))
+    e_minus = np.zeros((U + 1, n))  # e_minus[k + 1]: before epoch k+1's corrections
+    P_s = np.empty((U + 1, n, n))
+    P_s[U] = rec.P_plus[U]
+    for k in range(U - 1, -1, -1):
+        e, P = e_plus[k + 1], P_s[k + 1]
+        for ev in reversed(rec.events[k]):
+            if ev.A is not None:
+                e, P = ev.A @ e, ev.A @ P @ ev.A.T + ev.Sigma
+            e = e + ev.dx
+        e_minus[k + 1] = e
+        C = np.linalg.solve(rec.P_minus[k], rec.phi[k] @ rec.P_plus[k]).T  # P+ Phi^T (P-)^-1
+        e_plus[k] = C @ e
+        Pk = rec.P_plus[k] + C @ (P - rec.P_minus[k]) @ C.T
+        P_s[k] = 0.5 * (Pk + Pk.T)
+
+    nav = _corrected(out, rec.index, e_plus, e_minus)
+    lat, lon, h, v, R = nav['lat_rad'], nav['lon_rad'], nav['h_m'], nav['v_ned_m_per_s'], nav['R_ned_b']
+    mount_hist = np.zeros((U + 1, 2))
+    mount, mount_sigma = out.mount_rad, out.mount_sigma_rad
+    if n > model.N_NAV:
+        mount_hist = out.mount_nominal_rad + e_plus[:, MOUNT]
+        mount = mount_hist[0].copy()
+        mount_sigma = np.sqrt(np.diag(P_s[0])[MOUNT])
+    scale_hist = np.zeros(U + 1)
+    scale, scale_sigma = out.scale_error, out.scale_error_sigma
+    if n > model.N_MOUNT:
+        scale_hist = out.scale_nominal + e_plus[:, SCALE]
+        scale, scale_sigma = float(scale_hist[0]), float(np.sqrt(P_s[0, SCALE, SCALE]))
+    return FilterOutput(out.t_s, lat, lon, h, v, R, np.asarray(rec.t_s, float), P_s, mount_hist, out.odo_t_s,
+                        out.odo_weight, out.odo_standardised_residual, mount, mount_sigma,
+                        out.gyro_bias_b_rad_per_s, out.accel_bias_b_m_per_s2, scale_hist, scale, scale_sigma)
+
+
+def _corrected(out: FilterOutput, idx: np.ndarray, e_plus: np.ndarray, e_minus: np.ndarray) -> dict:
+    """The pass's nominal states corrected by an error state known after each update
+    epoch's corrections (``e_plus``) and before them (``e_minus``; see rts_smooth)."""
+    n = e_plus.shape[1]
+    U = len(e_plus) - 1
+    # the smoothed error at every sample
+    K = len(out.t_s)
+    err = np.zeros((K, n))
+    err[idx] = e_plus
+    for k in range(U):
+        a, b = int(idx[k]), int(idx[k + 1])
+        if b - a < 2:
+            continue
+        inner = np.arange(a + 1, b)
+        T = out.t_s[b] - out.t_s[a]
+        s = ((out.t_s[inner] - out.t_s[a]) / T)[:, None]
+        e0, e1 = e_plus[k], e_minus[k + 1]
+        err[inner] = (1.0 - s) * e0 + s * e1
+        h00, h10, h01, h11 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2
+        err[inner, 6:9] = h00 * e0[6:9] + h10 * T * e0[3:6] + h01 * e1[6:9] + h11 * T * e1[3:6]
+
+    lat, lon, h = out.lat_rad.copy(), out.lon_rad.copy(), out.h_m.copy()
+    r_n, r_e = radii_of_curvature_m(lat)
+    lat -= err[:, 6] / (r_n + h)
+    lon -= err[:, 7] / ((r_e + h) * np.cos(out.lat_rad))
+    h += err[:, 8]
+    v = out.v_ned_m_per_s - err[:, VEL]
+    R = rotvec_to_matrix(-err[:, ATT]) @ out.R_ned_b
+    return dict(lat_rad=lat, lon_rad=lon, h_m=h, v_ned_m_per_s=v, R_ned_b=R)
+
+
+def _lag_one(out: FilterOutput, rec: SmootherRecord) -> FilterOutput:
+    n = rec.P_plus[0].shape[0]
+    U = len(rec.phi)
+    e_minus = np.zeros((U + 1, n))
+    for k in range(U):
+        e = np.zeros(n)
+        for ev in reversed(rec.events[k]):
+            e = (ev.A @ e if ev.A is not None else e) + ev.dx
+        e_minus[k + 1] = e
+    return dataclasses.replace(out, **_corrected(out, rec.index, np.zeros((U + 1, n)), e_minus))
+
+
+def position_covariance_at(out: FilterOutput, t_s: np.ndarray, backward: bool = False) -> np.ndarray:
+    """The position block of ``covariance_at`` (K, 3, 3) without the full (K, n, n)."""
+    return out.P[:, POS, POS][_cov_index(out, t_s, backward)]

@@ -23,6 +23,9 @@ from typing import Any
 from graphmap.errors import InputError
 from graphmap.units import DEG_PER_H_TO_RAD_PER_S, DEG_TO_RAD
 
+SMOOTHERS = ("two-filter", "rts")
+"""``EkfOptions.smoother``: the forward-backward variant's smoother."""
+
 DEFAULT_SCALE_ERROR_SIGMA = 0.05
 """Initial sigma of the odometer scale error k when neither the options nor run.yaml
 state one: the factor graph's weakly informative default
@@ -105,6 +108,24 @@ class EkfOptions:
     (2 cm per update, 0.2 m over 100 s) then limits k to ~0.7 % on the 30 m reference
     pass (the factor graph's quantisation states: ~0.05 %)."""
 
+    smoother: str = "two-filter"
+    """What ekf-tc-robust-fb smooths with. "two-filter" (default): the thesis' forward and
+    backward passes fused (Fraser-Potter, ``graphmap.ekf.filters.combine``). "rts": the
+    Rauch-Tung-Striebel smoother of the forward pass (which uses both pipe-end fixes),
+    the textbook fixed-interval smoother of a linearised filter
+    (``filters.rts_smooth``; it keeps the filter's matrices at the update epochs only).
+    The other variants are filters and ignore it."""
+
+    interval_corrections: bool = True
+    """ekf-tc-robust-fb (two-filter): each pass's correction at an update epoch is spread
+    over the update interval before the fusion (``filters.rts_smooth(lag_one=True)``),
+    because the odometer update measures the interval's mean speed: the correction is
+    about the whole interval. False: the filter's output as it ran, which holds each
+    correction back until the epoch, so each pass steps at every update (1 s) and the
+    two passes step at the same epochs (both grids are whole seconds from their start
+    windows' ends): the fused height's sawtooth, 1-2 cm per step on the reference W,
+    +1-2 % of centreline length."""
+
     bias_correlation_time_s: float | None = None
     """First-order Gauss-Markov correlation time of both biases. None: run.yaml's
     ``imu.bias_correlation_time_s`` (the thesis used 100 s)."""
@@ -182,6 +203,8 @@ class EkfOptions:
             value = getattr(self, name)
             if value is not None and not value > 0.0:
                 raise ValueError(f"EkfOptions.{name} must be > 0 or None, got {value!r}")
+        if self.smoother not in SMOOTHERS:
+            raise ValueError(f"EkfOptions.smoother must be one of {', '.join(SMOOTHERS)}, got {self.smoother!r}")
         if self.igg_reacquire_after < 1:
             raise ValueError("EkfOptions.igg_reacquire_after must be >= 1")
         if self.zupt_still_margin_s < 0.0:
@@ -213,6 +236,12 @@ class EkfOptions:
         values: dict[str, Any] = {}
         for key, raw in d.items():
             field_name, factor = KEYS[key]
+            if field_name in _CHOICE:
+                if raw not in _CHOICE[field_name]:
+                    raise InputError(path, None, f"EKF option {key!r} must be one of "
+                                                 f"{', '.join(_CHOICE[field_name])}, got {raw!r}")
+                values[field_name] = raw
+                continue
             if field_name in _BOOLEAN:
                 if not isinstance(raw, bool):
                     raise InputError(path, None, f"EKF option {key!r} must be true or false, got {raw!r}")
@@ -236,7 +265,8 @@ class EkfOptions:
 
 
 _INTEGER = {"igg_reacquire_after"}
-_BOOLEAN = {"nhc_at_wheel", "igg_normalise_by_innovation", "frozen_count_is_slip",
+_CHOICE = {"smoother": SMOOTHERS}
+_BOOLEAN = {"interval_corrections", "nhc_at_wheel", "igg_normalise_by_innovation", "frozen_count_is_slip",
             "odometer_quantisation_state", "scale_error_restart"}
 _OPTIONAL = {"initial_heading_sigma_rad", "bias_correlation_time_s", "scale_error_sigma"}
 
@@ -253,6 +283,8 @@ KEYS: dict[str, tuple[str, float]] = {
     "scale_error_sigma": ("scale_error_sigma", 1.0),
     "odometer_quantisation_state": ("odometer_quantisation_state", 1.0),
     "scale_error_restart": ("scale_error_restart", 1.0),
+    "smoother": ("smoother", 1.0),
+    "interval_corrections": ("interval_corrections", 1.0),
     "bias_correlation_time_s": ("bias_correlation_time_s", 1.0),
     "nhc_noise_m_per_s": ("nhc_noise_m_per_s", 1.0),
     "nhc_at_wheel": ("nhc_at_wheel", 1.0),
