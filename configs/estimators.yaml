@@ -381,6 +381,22 @@ ekf:
   # pull, and their linear fusion leaves part of it (measured, thesis W seed 5, run.yaml
   # k 4 % low: 0.129 m max horizontal against 0.092 m with k exact).
   scale_error_restart: true
+  # What ekf-tc-robust-fb smooths with. "two-filter" (default): the thesis' forward and
+  # backward passes fused (Fraser-Potter, ``graphmap.ekf.filters.combine``). "rts": the
+  # Rauch-Tung-Striebel smoother of the forward pass (which uses both pipe-end fixes),
+  # the textbook fixed-interval smoother of a linearised filter (``filters.rts_smooth``;
+  # it keeps the filter's matrices at the update epochs only). The other variants are
+  # filters and ignore it.
+  smoother: two-filter
+  # ekf-tc-robust-fb (two-filter): each pass's correction at an update epoch is spread
+  # over the update interval before the fusion (``filters.rts_smooth(lag_one=True)``),
+  # because the odometer update measures the interval's mean speed: the correction is
+  # about the whole interval. False: the filter's output as it ran, which holds each
+  # correction back until the epoch, so each pass steps at every update (1 s) and the
+  # two passes step at the same epochs (both grids are whole seconds from their start
+  # windows' ends): the fused height's sawtooth, 1-2 cm per step on the reference W,
+  # +1-2 % of centreline length.
+  interval_corrections: true
   # First-order Gauss-Markov correlation time of both biases. None: run.yaml's
   # ``imu.bias_correlation_time_s`` (the thesis used 100 s).
   bias_correlation_time_s: null

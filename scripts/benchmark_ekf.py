@@ -4,6 +4,12 @@ reproduction of thesis Table 6.2, and the speed figure.
     python scripts/benchmark_ekf.py                    # seeds 1-5, writes sample_runs/benchmarks/ekf_table.md
     python scripts/benchmark_ekf.py --seeds 1 2 3 --out /tmp/ekf.md
     python scripts/benchmark_ekf.py --speed-only
+    python scripts/benchmark_ekf.py --smoothness --seeds 1 2 3 4 5 6 7 8 9 10 --jobs 2
+        # issue 17: ekf-tc-robust-fb on both pull styles (configs/thesis_w_pipe.yaml and
+        # configs/thesis_w_pipe_pull2.yaml), slip / no slip: median max horizontal / height at
+        # the rope marks, the sawtooth (RMS of the height error minus its 3 m moving
+        # average along chainage) and the centreline length against the pipe's;
+        # writes sample_runs/benchmarks/ekf_smoothness.md
 
 Each seed is simulated from configs/thesis_w_pipe.yaml twice: as configured (wheel
 slip 96-102 s) and with the slip removed (same seed: the same sensor noise). Errors
@@ -133,12 +139,76 @@ def speed_figure(repeats: int = 3) -> dict:
     return {"times": times, "duration_s": duration, "repeats": repeats}
 
 
+PULLS = {"reference W": ROOT / "configs" / "thesis_w_pipe.yaml",
+         "pull 2": ROOT / "configs" / "thesis_w_pipe_pull2.yaml"}
+SMOOTHNESS_OUT = ROOT / "sample_runs" / "benchmarks" / "ekf_smoothness.md"
+
+
+def sawtooth_rms_m(run, est, window_m: float = 3.0, step_m: float = 0.05) -> float:
+    """RMS of (height error - its ``window_m`` moving average) along the truth's chainage."""
+    from graphmap.evaluate import arc_length, truth_trajectory_enu
+    tt, pt = truth_trajectory_enu(run, est.frame)
+    s = arc_length(pt)
+    keep = np.concatenate([[True], np.diff(s) > 1e-6])
+    grid = np.arange(s[0], s[-1], step_m)
+    t_g = np.interp(grid, s[keep], tt[keep])
+    e = np.interp(t_g, est.t_s, est.p_n_m[:, 2]) - np.interp(t_g, tt, pt[:, 2])
+    w = int(round(window_m / step_m))
+    r = (e - np.convolve(e, np.ones(w) / w, mode="same"))[w // 2:-(w // 2)]
+    return float(np.sqrt(np.mean(r**2)))
+
+
+def _smooth_job(job):
+    pull, seed, slip, method, opts = job
+    from graphmap.evaluate import centreline
+    cfg = load_sim_config(PULLS[pull])
+    if not slip:
+        cfg = dataclasses.replace(cfg, odometer=dataclasses.replace(cfg.odometer, slips_s=()))
+    run = simulate(cfg, seed=seed).forward
+    est = ekf.estimate(run, method, EkfOptions.from_dict(opts))
+    m = metrics(est, run)
+    return job, (m.markers.max_horizontal_m, m.markers.height.max_m, sawtooth_rms_m(run, est),
+                 100.0 * (centreline(est).length_m - m.pipe_length_m) / m.pipe_length_m)
+
+
+def smoothness(seeds: list[int], jobs: int, methods=("ekf-tc-robust-fb",),
+               option_sets=({},)) -> str:
+    from concurrent.futures import ProcessPoolExecutor
+    work = [(p, s, sl, m, o) for p in PULLS for sl in (False, True) for m in methods for o in option_sets for s in seeds]
+    res: dict = {}
+    with ProcessPoolExecutor(jobs) as ex:
+        for job, r in ex.map(_smooth_job, work):
+            res.setdefault((job[0], job[2], job[3], str(job[4])), []).append(r)
+    lines = ["# ekf-tc-robust-fb: accuracy, sawtooth and centreline length (issue 17)", "",
+             f"Command: `python scripts/benchmark_ekf.py --smoothness --seeds {' '.join(map(str, seeds))} "
+             f"--jobs {jobs}` ({len(seeds)} seeds: the 2 shared cores did not fit 20). Medians over seeds; "
+             "max at the rope marks; sawtooth: RMS of (height error - its 3 m moving average); length: "
+             "centreline(...).length_m against the pipe's. Targets: no slip <= 0.10 / 0.04 m, slip <= 0.15 / "
+             "0.06 m, sawtooth <= 5 mm, length within 0.3 %.", "",
+             "| pull | slip | method | options | max horizontal m | max height m | sawtooth mm | length % |",
+             "|---|---|---|---|---:|---:|---:|---:|"]
+    for (pull, slip, method, opts), rs in res.items():
+        a = np.median(np.array(rs), axis=0)
+        lines.append(f"| {pull} | {'yes' if slip else 'no'} | {method} | {opts} | {a[0]:.3f} | {a[1]:.3f} | "
+                     f"{1000 * a[2]:.1f} | {a[3]:+.2f} |")
+    return "\n".join(lines)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5])
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--speed-only", action="store_true")
+    ap.add_argument("--smoothness", action="store_true")
+    ap.add_argument("--jobs", type=int, default=1)
     args = ap.parse_args()
+    if args.smoothness:
+        text = smoothness(args.seeds, args.jobs)
+        out = SMOOTHNESS_OUT if args.out == OUT else args.out
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text + "\n", encoding="utf-8")
+        print(text)
+        return 0
     speed = speed_figure()
     if args.speed_only:
         print(markdown(args.seeds, {}, speed))
