@@ -12,7 +12,8 @@ case states the true k with ``odometer.scale_error_sigma: 1e-4`` (k known). Writ
     <out>/<tag>.md         per config, case and method: median |k error| and sigma(k),
                            median max horizontal / vertical error (and the ratio to the
                            oracle's), RMS(error / sigma) per axis, mount pitch error,
-                           odometer increments rejected
+                           odometer increments rejected (and how many outside the true slips),
+                           fg-isam2's largest distance from fg-batch's track
 
 Usage (defaults: the cases of issue 12)::
 
@@ -50,8 +51,14 @@ def stated(run: Run, k: float, sigma: float | None) -> Run:
 
 
 def one_seed(args: tuple[str, int, tuple[float, ...], tuple[str, ...]]) -> list[dict]:
-    config_path, seed, offsets, methods = args
+    config_spec, seed, offsets, methods = args
+    config_path, _, variant = config_spec.partition(":")
     cfg = dataclasses.replace(load_sim_config(config_path), return_pass=False)
+    if variant == "nostops":  # the same pass without its intermediate stops
+        cfg = dataclasses.replace(cfg, stops=())
+    elif variant:
+        raise SystemExit(f"{config_spec}: unknown variant {variant!r} (known: nostops)")
+    name = Path(config_path).stem + (f":{variant}" if variant else "")
     t0 = time.perf_counter()
     base = simulate(cfg, seed=seed).forward
     sim_s = time.perf_counter() - t0
@@ -60,10 +67,12 @@ def one_seed(args: tuple[str, int, tuple[float, ...], tuple[str, ...]]) -> list[
     cases += [(f"{off * 100:+.1f} %", stated(base, k_true - off, base.config.odometer.scale_error_sigma))
               for off in offsets]
     rows = []
+    slips = base.sim_truth.slips_s
     for case, run in cases:
+        p_batch = None  # fg-batch's track of this case, for fg-isam2's agreement
         for method in methods:
             t1 = time.perf_counter()
-            row = {"config": Path(config_path).stem, "seed": seed, "case": case, "method": method,
+            row = {"config": name, "seed": seed, "case": case, "method": method,
                    "k_true": k_true, "k_stated": run.config.odometer.scale_error, "sim_s": sim_s, "failed": ""}
             try:
                 est = estimate(run, method)
@@ -73,8 +82,19 @@ def one_seed(args: tuple[str, int, tuple[float, ...], tuple[str, ...]]) -> list[
             m = metrics(est, run)
             tr = m.trajectory
             row.update(wall_s=time.perf_counter() - t1, length_m=m.pipe_length_m,
-                       max_horizontal_m=tr.max_horizontal_m, max_height_m=tr.max_height_m,
-                       rejected=int(np.sum(est.robust_weights.weight < 0.5)) if est.robust_weights else np.nan)
+                       max_horizontal_m=tr.max_horizontal_m, max_height_m=tr.max_height_m)
+            if est.robust_weights is not None:
+                w = est.robust_weights
+                in_slip = np.zeros(len(w.t_s), bool)
+                for a, b in slips:  # a rejected increment within 1 s of a true slip is a true rejection
+                    in_slip |= (w.t_s >= a - 1.0) & (w.t_s <= b + 1.0)
+                row.update(rejected=int(np.sum(w.weight < 0.5)),
+                           rejected_outside_slips=int(np.sum((w.weight < 0.5) & ~in_slip)))
+            if method == "fg-batch":
+                p_batch = (est.t_s, est.p_n_m)
+            elif method == "fg-isam2" and p_batch is not None:
+                pb = np.column_stack([np.interp(est.t_s, p_batch[0], p_batch[1][:, j]) for j in range(3)])
+                row["vs_fg_batch_max_m"] = float(np.max(np.linalg.norm(est.p_n_m - pb, axis=1)))
             if m.consistency is not None:
                 row.update(nees_e=m.consistency.east, nees_n=m.consistency.north, nees_u=m.consistency.up)
             for cal in m.calibration:
@@ -85,7 +105,7 @@ def one_seed(args: tuple[str, int, tuple[float, ...], tuple[str, ...]]) -> list[
             if q is not None:
                 row["verdict"] = q.verdict
             rows.append(row)
-    print(f"{Path(config_path).stem} seed {seed} done", file=sys.stderr, flush=True)
+    print(f"{name} seed {seed} done", file=sys.stderr, flush=True)
     return rows
 
 
@@ -94,11 +114,16 @@ def _med(s: pd.Series, scale: float = 1.0, fmt: str = "{:.3f}") -> str:
     return fmt.format(np.median(s) * scale) if len(s) else "—"
 
 
+def _max(df: pd.DataFrame, col: str, fmt: str) -> str:
+    s = pd.to_numeric(df[col], errors="coerce").dropna() if col in df else pd.Series(dtype=float)
+    return fmt.format(s.max()) if len(s) else "—"
+
+
 def summarise(df: pd.DataFrame) -> str:
     lines = ["| config | method | case | runs | failed | |k err| p50 [%] | sigma(k) p50 [%] | |pitch err| p50 [deg] "
              "| max horiz p50 [m] | vs oracle | max vert p50 [m] | vs oracle | RMS(err/sigma) e / n / u "
-             "| rejected p50 | verdicts |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| rejected p50 | rejected outside the slips (max) | vs fg-batch max [m] | verdicts |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for (config, method), g in df.groupby(["config", "method"], sort=False):
         ok_all = g[g["failed"] == ""]
         oracle = ok_all[ok_all.case == "oracle"]
@@ -124,13 +149,16 @@ def summarise(df: pd.DataFrame) -> str:
             lines.append(f"| {config} | {method} | {case} | {len(c)} | {len(c) - len(ok)} | {kerr} | {ksig} | {perr} | "
                          f"{_med(ok['max_horizontal_m'])} | {ratio('max_horizontal_m')} | "
                          f"{_med(ok['max_height_m'])} | {ratio('max_height_m')} | {cons} | "
-                         f"{_med(ok['rejected'], 1, '{:.0f}')} | {verdicts} |")
+                         f"{_med(ok['rejected'], 1, '{:.0f}') if 'rejected' in ok else '—'} | "
+                         f"{_max(ok, 'rejected_outside_slips', '{:.0f}')} | {_max(ok, 'vs_fg_batch_max_m', '{:.4f}')} | "
+                         f"{verdicts} |")
     return "\n".join(lines) + "\n"
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--configs", nargs="+", default=[str(ROOT / "configs" / "thesis_w_pipe.yaml")])
+    ap.add_argument("--configs", nargs="+", default=[str(ROOT / "configs" / "thesis_w_pipe.yaml")],
+                    help="simulator configs; CONFIG:nostops runs CONFIG without its intermediate stops")
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--first-seed", type=int, default=1)
     ap.add_argument("--offsets", nargs="+", type=float, default=list(DEFAULT_OFFSETS),
@@ -157,7 +185,7 @@ def main() -> int:
                       for c in args.configs],
                     "--seeds", str(args.seeds), "--offsets", *[f"{o:g}" for o in args.offsets],
                     "--methods", *args.methods, "--tag", args.tag])
-    text = (f"# Self-calibration: {', '.join(Path(c).stem for c in args.configs)}\n\n"
+    text = (f"# Self-calibration: {', '.join(Path(c).name for c in args.configs)}\n\n"
             "run.yaml's k = true k - offset (a stale calibration) with the default prior; `oracle`: run.yaml "
             f"states the true k with sigma {ORACLE_SIGMA:g} (k known). Errors along the whole truth trajectory; "
             "p50 = median over seeds of each run's value; `vs oracle` = median / the oracle's median; "
