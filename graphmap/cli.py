@@ -9,7 +9,9 @@ Exit codes (every failure is one line on stderr, ``graphmap: error: ...``):
       the output rule refuses (``graphmap.outdir``)
 3     the result's quality verdict is FAIL (``graphmap.integrity``; ``run``, ``online``,
       ``compare``: any method): the outputs are written all the same, for a look;
-      the verdict's line ``quality: FAIL: ...`` is on stderr and in report.html
+      the verdict's line ``quality: FAIL: ...`` is on stderr and in report.html;
+      ``batch``: any pass's verdict is FAIL or any pass failed (campaign.csv says
+      which and why; the other passes and the summary are written all the same)
 129   stopped by SIGHUP   (128 + the signal's number, as shells report it)
 130   stopped by SIGINT (Ctrl-C)
 143   stopped by SIGTERM
@@ -68,6 +70,14 @@ def _non_negative_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
     if n < 0:
         raise argparse.ArgumentTypeError(f"must be 0 or positive, got {n}")
+    return n
+
+
+def _positive_int(text: str) -> int:
+    """argparse type of --workers."""
+    n = _non_negative_int(text)
+    if n == 0:
+        raise argparse.ArgumentTypeError("must be 1 or more, got 0")
     return n
 
 
@@ -156,6 +166,22 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--config", help="estimator options YAML")
     _figure_workers_option(s)
 
+    s = sub.add_parser("batch", parents=[common], help="a survey campaign: every pass (or pair) of a directory of "
+                       "run directories or a campaign file, in parallel on Dask; resumable; one summary for GIS")
+    s.add_argument("campaign", help="directory of run directories, or a campaign YAML (see "
+                   "configs/campaign_example.yaml)")
+    s.add_argument("--out", required=True, help="output directory; an earlier `graphmap batch` output is resumed "
+                   "(passes whose stamp matches are not recomputed)")
+    s.add_argument("--overwrite", action="store_true", help=overwrite)
+    s.add_argument("--method", default=None, choices=METHODS,
+                   help=f"for the passes that do not name one (default: the campaign file's, else {DEFAULT_METHOD})")
+    s.add_argument("--config", help="estimator options YAML for every pass (replaces the campaign file's config; "
+                   "a pass's own overrides still apply)")
+    s.add_argument("--workers", type=_positive_int, default=None, metavar="N",
+                   help="worker processes of the local Dask cluster (default: one per core)")
+    s.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="an existing Dask scheduler (e.g. tcp://host:8786) instead of a local cluster")
+
     s = sub.add_parser("import", parents=[common], help="convert instrument logs into a run directory")
     imp = s.add_subparsers(dest="kind", required=True, metavar="KIND", parser_class=_Parser)
     i = imp.add_parser("log", parents=[common], help="a delimited IMU/odometer text log, described by a column-map spec")
@@ -227,6 +253,15 @@ def _dispatch(args) -> int:
         print(comp.table_markdown)
         failed = [_quality(e, f"{e.method}: ") for e in comp.estimates]
         return EXIT_QUALITY_FAIL if any(failed) else EXIT_OK
+    elif args.command == "batch":
+        from graphmap.campaign import run_campaign
+
+        if not args.verbose:  # the local cluster's own INFO lines (scheduler, nannies) are noise here
+            logging.getLogger("distributed").setLevel(logging.WARNING)
+        res = run_campaign(args.campaign, args.out, args.method, args.config, args.workers, args.scheduler,
+                           overwrite=args.overwrite, progress=not args.quiet)
+        _progress(res.line())
+        return EXIT_OK if res.all_passed else EXIT_QUALITY_FAIL
     elif args.command == "import":
         from graphmap import importers
 
@@ -250,6 +285,9 @@ class _usage_error(Exception):
 
 def _check_args(parser: argparse.ArgumentParser, args) -> None:
     """Argument combinations argparse cannot check (one line and exit 2, as argparse's own)."""
+    if args.command == "batch" and args.workers is not None and args.scheduler:
+        parser.error("batch: --workers is the size of the local cluster; with --scheduler the cluster's "
+                     "workers are used")
     if args.command == "run":
         if len(args.run_dir) > 2:
             parser.error("run: give one run directory, or two (the A->B pass and the B->A pass back)")
