@@ -1,0 +1,160 @@
+#!/usr/bin/env python
+"""Cost against pipe length (issue 20): 1, 3 and 10 km.
+
+configs/pipe_1km.yaml, pipe_3km.yaml and pipe_10km.yaml (the 1 km piece list repeated;
+same speeds and sensors). Per length and seed, each step a separate process measured
+with ``/usr/bin/time -v`` (wall time, peak RSS), one at a time:
+
+- ``graphmap simulate CONFIG --seed N``;
+- ``graphmap run RUN --method fg-batch`` end to end with the figures (``--figure-workers 0``:
+  drawn in the same process, so its peak RSS includes them);
+- ``graphmap online RUN``: wall time, real-time factor (pass duration / wall), and the
+  p95 of ``online.csv``'s per-keyframe ``update_ms`` over the first and the last tenth of
+  the pass (flat = the same);
+- optionally other ``graphmap run`` methods (``--methods``).
+
+Medians over the seeds, side by side, and per km, into sample_runs/benchmarks/scale.md
+(the machine's load average before and after each length is written too: the 2 cores
+are shared). Usage:
+
+    python scripts/benchmark_scale.py [--lengths 1 3 10] [--seeds 1] [--out sample_runs/benchmarks]
+        [--work DIR] [--methods fg-batch] [--no-online] [--note TEXT]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+TIME = "/usr/bin/time"
+
+
+def timed(cmd: list[str], log: Path) -> tuple[float, float, int]:
+    """(wall s, peak RSS GB, exit status) of ``cmd`` under /usr/bin/time -v."""
+    with open(log, "w") as fh:
+        rc = subprocess.call([TIME, "-v"] + cmd, stdout=fh, stderr=subprocess.STDOUT)
+    text = log.read_text()
+    m = re.search(r"Elapsed \(wall clock\) time \(h:mm:ss or m:ss\): ([\d:.]+)", text)
+    parts = [float(x) for x in m.group(1).split(":")] if m else [float("nan")]
+    wall = sum(p * 60 ** i for i, p in enumerate(reversed(parts)))
+    m = re.search(r"Maximum resident set size \(kbytes\): (\d+)", text)
+    rss = int(m.group(1)) / 1e6 if m else float("nan")
+    return wall, rss, rc
+
+
+def online_stats(out: Path) -> tuple[float, float, float]:
+    """(pass duration s, p95 update ms over the first tenth, over the last tenth) from online.csv."""
+    import csv
+
+    with open(out / "online.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    t = np.array([float(r["t"]) for r in rows])
+    u = np.array([float(r["update_ms"]) for r in rows])
+    n = max(1, len(u) // 10)
+    return float(t[-1] - t[0]), float(np.percentile(u[:n], 95)), float(np.percentile(u[-n:], 95))
+
+
+def load() -> str:
+    return " ".join(f"{x:.1f}" for x in os.getloadavg())
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--lengths", type=int, nargs="+", default=[1, 3, 10])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1])
+    ap.add_argument("--methods", nargs="+", default=["fg-batch"])
+    ap.add_argument("--no-online", action="store_true")
+    ap.add_argument("--out", type=Path, default=ROOT / "sample_runs" / "benchmarks")
+    ap.add_argument("--work", type=Path, default=None, help="keep the runs here (default: a temporary directory)")
+    ap.add_argument("--note", default="", help="what else was running on the machine")
+    a = ap.parse_args(argv)
+    work = a.work or Path(tempfile.mkdtemp(prefix="graphmap-scale-"))
+    work.mkdir(parents=True, exist_ok=True)
+    gm = [sys.executable, "-m", "graphmap.cli"]
+    rows = {}  # (length, what) -> list of (wall, rss, extra)
+    loads = {}
+    for L in a.lengths:
+        loads[L] = [load()]
+        for seed in a.seeds:
+            tag = f"{L}km-s{seed}"
+            run = work / f"run-{tag}"
+            if run.exists():
+                shutil.rmtree(run)
+            w, r, rc = timed(gm + ["-q", "simulate", str(ROOT / "configs" / f"pipe_{L}km.yaml"), "--out", str(run),
+                                   "--seed", str(seed)], work / f"sim-{tag}.log")
+            rows.setdefault((L, "simulate"), []).append((w, r, rc, None))
+            print(f"{tag} simulate {w:.1f} s {r:.2f} GB rc {rc}", flush=True)
+            for method in a.methods:
+                out = work / f"{method}-{tag}"
+                w, r, rc = timed(gm + ["run", str(run), "--out", str(out), "--method", method, "--overwrite",
+                                       "--figure-workers", "0"], work / f"{method}-{tag}.log")
+                rows.setdefault((L, method), []).append((w, r, rc, None))
+                print(f"{tag} {method} {w:.1f} s {r:.2f} GB rc {rc}", flush=True)
+            if not a.no_online:
+                out = work / f"online-{tag}"
+                w, r, rc = timed(gm + ["online", str(run), "--out", str(out), "--overwrite"],
+                                 work / f"online-{tag}.log")
+                try:
+                    dur, p95a, p95b = online_stats(out)
+                except (OSError, KeyError, ValueError):
+                    dur, p95a, p95b = float("nan"), float("nan"), float("nan")
+                rows.setdefault((L, "online"), []).append((w, r, rc, (dur / w, p95a, p95b)))
+                print(f"{tag} online {w:.1f} s {r:.2f} GB rc {rc} x{dur / w:.1f} real time, p95 {p95a:.0f} -> "
+                      f"{p95b:.0f} ms", flush=True)
+        loads[L].append(load())
+
+    whats = ["simulate"] + list(a.methods) + ([] if a.no_online else ["online"])
+    lines = ["# Cost against pipe length (issue 20)", "",
+             f"`python scripts/benchmark_scale.py --lengths {' '.join(map(str, a.lengths))} --seeds "
+             f"{' '.join(map(str, a.seeds))}` ({time.strftime('%Y-%m-%d')}); configs/pipe_<L>km.yaml (the 1 km "
+             "piece list repeated), each step a separate process under `/usr/bin/time -v`, one at a time; "
+             "`graphmap run` end to end with the figures drawn in-process (`--figure-workers 0`). Medians over "
+             f"{len(a.seeds)} seed(s).", ""]
+    if a.note:
+        lines += [f"Machine: 2 cores, shared. {a.note}", ""]
+    lines += ["Load average (1, 5, 15 min) before / after each length: "
+              + "; ".join(f"{L} km: {b} / {e}" for L, (b, e) in loads.items()), ""]
+    head = "| step | " + " | ".join(f"{L} km" for L in a.lengths) + " | per km at " \
+        f"{a.lengths[-1]} km / at {a.lengths[0]} km (time, memory) |"
+    lines += [head, "|" + "---|" * (len(a.lengths) + 2)]
+    for what in whats:
+        cells, per = [], []
+        for L in a.lengths:
+            v = rows.get((L, what), [])
+            if not v:
+                cells.append("-")
+                per.append((np.nan, np.nan))
+                continue
+            w = float(np.median([x[0] for x in v]))
+            r = float(np.median([x[1] for x in v]))
+            bad = any(x[2] for x in v)
+            cell = f"{w:.0f} s, {r:.2f} GB" + (" (exit != 0)" if bad else "")
+            if what == "online":
+                ex = [x[3] for x in v]
+                cell += (f"; {np.median([e[0] for e in ex]):.0f}x real time, p95 update "
+                         f"{np.median([e[1] for e in ex]):.0f} -> {np.median([e[2] for e in ex]):.0f} ms")
+            cells.append(cell)
+            per.append((w / L, r / L))
+        ratio = f"{per[-1][0] / per[0][0]:.2f}x, {per[-1][1] / per[0][1]:.2f}x" if len(per) > 1 else "-"
+        lines.append(f"| {what} | " + " | ".join(cells) + f" | {ratio} |")
+    lines += ["", "Memory per km includes the interpreter and libraries (~0.15 GB), so the ratio at the "
+              "short end is pessimistic for small runs and optimistic for none.", ""]
+    a.out.mkdir(parents=True, exist_ok=True)
+    (a.out / "scale.md").write_text("\n".join(lines))
+    print("\n".join(lines))
+    print(f"runs and logs in {work}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
