@@ -25,6 +25,7 @@ from graphmap.graph.builder import CAL_KEY, GraphBuilder, kernel_weight
 from graphmap.graph import pipefactors as _pipe
 from graphmap.graph.densify import densify
 from graphmap.graph.options import GraphOptions
+from graphmap.graph.ordering import pass_ordering
 from graphmap.integrity import assess_graph
 from graphmap.results import OdometerCalibration, RobustWeights, TrajectoryEstimate
 from graphmap.rundata import Run
@@ -76,7 +77,9 @@ def solve_pass(builder: GraphBuilder, o: GraphOptions):
     stage = None
     for stage in builder.warm_start_stages():
         g0, v0 = builder.build(stage)
-        r0 = optimize(g0, values if values is not None else v0, lm, prepare=builder.prepare)
+        x0 = values if values is not None else v0
+        r0 = optimize(g0, x0, lm, prepare=builder.prepare, ordering=pass_ordering(builder, x0, CAL_KEY),
+                      last_keys=[CAL_KEY], name=f"LM stage {stage.kernel}/{stage.quantisation}")
         notes.append(f"stage ({stage.kernel}, quantisation {stage.quantisation}): {r0.iterations} LM "
                      f"iterations, error {r0.initial_error:.4g} -> {r0.final_error:.4g}")
         values = r0.values
@@ -87,7 +90,9 @@ def solve_pass(builder: GraphBuilder, o: GraphOptions):
         Qk = builder.keys()[3]
         for k in range(builder.n_keyframes):
             values.insert(Qk(k), np.array([q[k]]))
-    res = optimize(graph, values if values is not None else v_init, lm, prepare=builder.prepare)
+    x0 = values if values is not None else v_init
+    res = optimize(graph, x0, lm, prepare=builder.prepare, ordering=pass_ordering(builder, x0, CAL_KEY),
+                   last_keys=[CAL_KEY], name=f"LM final {final.kernel}/{final.quantisation}")
     notes.append(f"final ({final.kernel}, quantisation {final.quantisation}): {res.iterations} LM iterations, "
                  f"error {res.initial_error:.4g} -> {res.final_error:.4g}{'' if res.converged else ' (not converged)'}")
     sol = res.values
@@ -121,7 +126,8 @@ def trajectory_from_solution(builder: GraphBuilder, graph, sol, o: GraphOptions,
     if o.marginals:
         try:
             m = position_marginals(graph, sol, [Xk(k) for k in range(K)], [CAL_KEY],
-                                   prepare=prepare or builder.prepare)
+                                   prepare=prepare or builder.prepare,
+                                   ordering=pass_ordering(builder, sol, CAL_KEY) if prepare is None else None)
             if not (np.all(np.isfinite(m.cov_p_n_m2)) and np.all(np.isfinite(m.cov_other[CAL_KEY]))):
                 m, marginals_error = None, "non-finite covariances"
         except RuntimeError as exc:  # no sigma rather than nan: the verdict says why

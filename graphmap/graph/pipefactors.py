@@ -348,6 +348,7 @@ def refine(builder, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, opt
     """Add the pipe factors found on ``values`` (a solution of ``graph``) and re-solve from
     it, stage by stage (``staged_pipe_factors``). Returns (graph with them, new solution,
     notes, PipeFactors)."""
+    from graphmap.graph.ordering import pass_ordering
     from graphmap.solvers.lm import optimize
 
     o = options
@@ -360,7 +361,9 @@ def refine(builder, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, opt
     for pf_st, kernel in zip(stages, [o.warm_start_kernel] * (len(stages) - 1) + [o.straight_kernel]):
         g2 = gtsam.NonlinearFactorGraph(graph)
         g2.push_back(pf_st.graph)
-        res = optimize(g2, values, o.lm_settings(), prepare=builder.prepare)
+        res = optimize(g2, values, o.lm_settings(builder.n_keyframes), prepare=builder.prepare,
+                       ordering=pass_ordering(builder, values, cal_key), last_keys=[cal_key],
+                       name=f"LM pipe factors {kernel}")
         values = res.values
         notes.append(f"pipe factors ({pf_st.graph.size()}, {kernel}): {res.iterations} LM iterations, "
                      f"error {res.initial_error:.4g} -> {res.final_error:.4g}"

@@ -2,9 +2,21 @@
 
 Each iteration: ``graph.linearize(values)`` (the Values object passed is a Python
 object, so CustomFactor callbacks receive it by reference, not as a copy), then
-trials ``(J^T J + lambda I) delta = -J^T r`` solved by multifrontal elimination with
-a COLAMD ordering computed once, the damping added as one ``JacobianFactor`` per
-variable (``sqrt(lambda) I``), ``values.retract(delta)`` and ``graph.error``.
+trials ``(J^T J + lambda I) delta = -J^T r`` solved by elimination in an ordering
+computed once (given, e.g. a pass's keyframes in time order, or COLAMD), the
+damping added as one ``JacobianFactor`` per variable (``sqrt(lambda) I``),
+``values.retract(delta)`` and ``graph.error``.
+
+Global variables (the run's calibration, in every odometer factor) are eliminated
+apart, last: the others by partial sequential elimination, then the small remaining
+system. Eliminated as one ordering, gtsam's elimination-tree construction walks from
+each of the global key's factors up to the root without path compression: O(factors
+x depth), quadratic on a chain (measured: 0.09 / 0.56 / 3.2 s per solve at 1 / 3 / 10
+km; apart: linear). A solve whose Cholesky factorisation fails (indeterminate: a
+poorly conditioned clique, e.g. near a quantisation state) is repeated with QR at the
+same lambda instead of damping harder: LM had stayed at 10 x the damping Cholesky
+could take and crawled along a long run's heading-drift valley (1 km pipe-factor
+stage: 50 iterations of 0.02 each).
 A trial that lowers the error is accepted and lambda shrinks; otherwise lambda
 grows and the same linearisation is re-solved. Lambda is kept in
 [lambda_min, lambda_max] (gtsam's own LM lets it decay to 1e-12 and then retries
@@ -15,6 +27,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from dataclasses import dataclass
 from typing import Callable
 
@@ -51,6 +64,56 @@ class LMResult:
     converged: bool  # a tolerance was met (not the iteration limit nor lambda_max)
     error_history: tuple[float, ...]
     corrections: int = 0  # accepted steps that were a rejected trial plus a correction step
+    qr_solves: int = 0  # linear solves that fell back to QR (Cholesky indeterminate)
+
+
+def global_keys(linear: gtsam.GaussianFactorGraph, keys) -> list[int]:
+    """Keys in more than max(64, 5 %) of the factors (e.g. a run's calibration)."""
+    vi = gtsam.VariableIndex(linear)
+    limit = max(64, 0.05 * linear.size())
+    return [int(k) for k in keys if len(vi.at(k)) > limit]
+
+
+class LinearSolver:
+    """Solves damped linearisations of one graph structure: ``ordering`` without the
+    ``last`` (global) keys by partial sequential elimination, then those; Cholesky,
+    QR where Cholesky fails."""
+
+    def __init__(self, ordering: gtsam.Ordering, last):
+        last = set(int(k) for k in last)
+        self.front = gtsam.Ordering()
+        back = []
+        for i in range(ordering.size()):
+            k = int(ordering.at(i))
+            if k in last:
+                back.append(k)
+            else:
+                self.front.push_back(k)
+        self.back = gtsam.Ordering()
+        for k in back:
+            self.back.push_back(k)
+        self.qr_solves = 0
+
+    def _eliminate(self, graph: gtsam.GaussianFactorGraph, qr: bool) -> gtsam.GaussianBayesNet:
+        if qr:
+            bn, rest = graph.eliminatePartialSequential(self.front, gtsam.EliminateQR)
+        else:
+            bn, rest = graph.eliminatePartialSequential(self.front)
+        if self.back.size():
+            bn.push_back(rest.eliminateSequential(self.back, gtsam.EliminateQR) if qr
+                         else rest.eliminateSequential(self.back))
+        return bn
+
+    def bayes_net(self, graph: gtsam.GaussianFactorGraph) -> gtsam.GaussianBayesNet:
+        try:
+            return self._eliminate(graph, False)
+        except RuntimeError as exc:  # IndeterminantLinearSystem
+            log.debug("Cholesky failed (%s); QR", str(exc).strip().splitlines()[0] if str(exc).strip() else exc)
+            self.qr_solves += 1
+            return self._eliminate(graph, True)
+
+    def solve(self, graph: gtsam.GaussianFactorGraph) -> gtsam.VectorValues:
+        return self.bayes_net(graph).optimize()
 
 
 def _damping_graph(dims: dict[int, int], lam: float) -> gtsam.GaussianFactorGraph:
@@ -67,8 +130,13 @@ def _damping_graph(dims: dict[int, int], lam: float) -> gtsam.GaussianFactorGrap
 
 def optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, settings: LMSettings | None = None,
              ordering: gtsam.Ordering | None = None,
-             prepare: Callable[[gtsam.Values], None] | None = None) -> LMResult:
+             prepare: Callable[[gtsam.Values], None] | None = None, last_keys=None,
+             name: str = "LM") -> LMResult:
     """Minimise ``graph.error`` from ``initial``. Returns the best values found.
+
+    ``ordering``: elimination ordering (default COLAMD of the first linearisation);
+    ``last_keys``: keys eliminated apart, last (default: ``global_keys``). ``name``
+    labels the progress lines (INFO: one per linearisation, with elapsed time).
 
     ``prepare(values)``, when given, is called right before the graph is linearised or
     evaluated at a Values (e.g. ``GraphBuilder.prepare``: batch-evaluated factors)."""
@@ -96,6 +164,9 @@ def optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, settings:
     failed_corrections = 0  # corrections are given up after correction_max_failures (save the work)
 
     damping: dict[float, gtsam.GaussianFactorGraph] = {}  # by lambda (it takes few values)
+    solver: LinearSolver | None = None
+    accepted_last = [True]
+    t0 = time.perf_counter()
 
     def solve(linear, lam_):
         if lam_ not in damping:
@@ -103,13 +174,18 @@ def optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, settings:
         damped = gtsam.GaussianFactorGraph()
         damped.push_back(linear)
         damped.push_back(damping[lam_])
-        return damped.optimize(ordering)
+        return solver.solve(damped)
 
     while linearizations < s.max_iterations:
         lin = linearize(values)
         linearizations += 1
-        if ordering is None:
-            ordering = gtsam.Ordering.Colamd(gtsam.VariableIndex(lin))
+        if solver is None:
+            if ordering is None:
+                ordering = gtsam.Ordering.Colamd(gtsam.VariableIndex(lin))
+            solver = LinearSolver(ordering, global_keys(lin, dims) if last_keys is None else last_keys)
+        elapsed = time.perf_counter() - t0
+        log.log(logging.INFO if elapsed > 1.0 else logging.DEBUG, "%s: linearisation %d, error %.6g, "
+                "lambda %.0e, %.1f s", name, linearizations, error, lam, elapsed)
         accepted = False
         corrected = not s.correction or failed_corrections >= s.correction_max_failures
         while lam <= s.lambda_max:
@@ -163,7 +239,8 @@ def optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, settings:
                 failed_corrections += attempted
             lam *= s.lambda_factor
         if not accepted:
-            log.info("LM: no step lowers the error at lambda %.1e; stopping", lam)
+            accepted_last[0] = False
+            log.info("%s: no step lowers the error at lambda %.1e; stopping", name, lam)
             break
         decrease = error - new_error
         values, error_old, error = trial, error, new_error
@@ -175,7 +252,13 @@ def optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, settings:
                 or decrease < s.relative_error_tol * error_old):
             converged = True
             break
-    log.info("LM: %d iterations (%d corrected), %d linearisations, error %.6g -> %.6g", iterations, corrections,
-             linearizations, initial_error, error)
+    qr = solver.qr_solves if solver is not None else 0
+    log.info("%s: %d iterations (%d corrected), %d linearisations, error %.6g -> %.6g, %.1f s%s", name,
+             iterations, corrections, linearizations, initial_error, error, time.perf_counter() - t0,
+             f", {qr} QR solves" if qr else "")
+    if not converged:
+        log.warning("%s did not converge: %s after %d linearisations (error %.6g -> %.6g)", name,
+                    "no step lowered the error" if not accepted_last[0] else "iteration limit reached",
+                    linearizations, initial_error, error)
     return LMResult(values, iterations, linearizations, initial_error, error, lam, converged, tuple(history),
-                    corrections)
+                    corrections, qr)

@@ -23,24 +23,40 @@ class PositionMarginals:
 
 
 def position_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, pose_keys,
-                       other_keys=(), prepare: Callable[[gtsam.Values], None] | None = None) -> PositionMarginals:
+                       other_keys=(), prepare: Callable[[gtsam.Values], None] | None = None,
+                       ordering: gtsam.Ordering | None = None) -> PositionMarginals:
     """Marginal position covariances (in n) of ``pose_keys`` and full marginals of ``other_keys``,
     from the graph linearised at ``values`` (robust factors with their final weights).
-    ``prepare``: as for ``graphmap.solvers.lm.optimize``."""
+    ``prepare``: as for ``graphmap.solvers.lm.optimize``. ``ordering``: of the Bayes tree
+    (default COLAMD; a pass's chronological ordering, ``graphmap.graph.ordering``, costs
+    nothing to compute where COLAMD grows quadratically with a global calibration key).
+
+    The marginals are asked for from the last key to the first: gtsam caches each
+    clique's separator marginal, computed recursively from the root, so on a chain the
+    first request near the leaves would recurse through the whole tree."""
     if prepare is not None:
         prepare(values)
     lin = graph.linearize(values)
+    if ordering is None:
+        ordering = gtsam.Ordering.Colamd(gtsam.VariableIndex(lin))
     try:
-        marginal_cov = gtsam.Marginals(lin, values).marginalCovariance
+        tree = lin.eliminateMultifrontal(ordering)
+        function = None
+        tree.marginalFactor(int(ordering.at(ordering.size() - 1)))  # fails here if indeterminate
     except RuntimeError as exc:  # Cholesky: "indeterminate" on a poorly conditioned clique
         # (measured on a 1 km run: near a quantisation state); QR elimination is robust to it
         log.warning("marginals: Cholesky failed (%s); using QR elimination", str(exc).strip().splitlines()[0])
-        tree = lin.eliminateMultifrontal(gtsam.Ordering.Colamd(gtsam.VariableIndex(lin)), gtsam.EliminateQR)
+        tree = lin.eliminateMultifrontal(ordering, gtsam.EliminateQR)
+        function = gtsam.EliminateQR
 
-        def marginal_cov(key):
-            return np.linalg.inv(tree.marginalFactor(key, gtsam.EliminateQR).information())
+    def marginal_cov(key):
+        f = tree.marginalFactor(key) if function is None else tree.marginalFactor(key, function)
+        return np.linalg.inv(f.information())
+
+    other = {k: marginal_cov(k) for k in other_keys}
     cov = np.empty((len(pose_keys), 3, 3))
-    for i, key in enumerate(pose_keys):
+    for i in range(len(pose_keys) - 1, -1, -1):
+        key = pose_keys[i]
         R = values.atPose3(key).rotation().matrix()
         cov[i] = R @ marginal_cov(key)[3:, 3:] @ R.T
-    return PositionMarginals(cov, {k: marginal_cov(k) for k in other_keys})
+    return PositionMarginals(cov, other)

@@ -67,8 +67,8 @@ def long_run():
 def test_shortened_long_run_is_solved_to_its_minimum(long_run, monkeypatch):
     calls = []
 
-    def recording(graph, values, settings=None, ordering=None, prepare=None):
-        r = lm_mod.optimize(graph, values, settings, ordering, prepare)
+    def recording(graph, values, settings=None, ordering=None, prepare=None, **kw):
+        r = lm_mod.optimize(graph, values, settings, ordering, prepare, **kw)
         calls.append((graph, r))
         return r
 
