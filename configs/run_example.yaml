@@ -110,3 +110,46 @@ stationary_s: [[0, 30], [130, 160]]
 # Optional. Length of the straight pipe sections [m], > 0, when known (6 m pipes in
 # the thesis experiment). Default: null (unknown).
 pipe_section_m: 6
+
+# Optional block (every key optional; null = not given). The product installed and its
+# limits, for the as-built deliverables (graphmap.asbuilt): bend radius and bending
+# strain along chainage with their sigma, depth of cover, the limits check in
+# report.html and metrics.json ("asbuilt"), asbuilt.dxf, asbuilt_survey.csv and
+# asbuilt_sheet.pdf. pipe_section_m above (the joint length) is a separate key used by
+# the estimator; this block changes no estimate. Default: no block (nothing checked;
+# curvature is still reported over the default span).
+pipe:
+  # Outer diameter D of the pipe or duct [m], > 0. Bending strain = D/2 x curvature;
+  # the crown (top of the pipe) is the centreline + D/2, and depth of cover is the
+  # ground above the crown. Without it: no strain, and cover is measured to the centreline.
+  outer_diameter_m: 0.16
+  # Allowable (minimum) bend radius of the product [m], > 0. Every stretch whose bend
+  # radius is below it is listed, with its chainage, the radius +- sigma and whether the
+  # violation is significant at 95 % (one-sided: radius + 1.645 sigma below the limit,
+  # from the curvature). Default: null (not checked).
+  min_bend_radius_m: 20
+  # Allowable bending strain [-], in (0, 1] (0.025 = 2.5 %). Checked as the radius;
+  # needs outer_diameter_m. Default: null (not checked).
+  max_bending_strain: 0.004
+  # Required depth of cover over the crown [m], >= 0. Stretches shallower are listed
+  # (needs surface.csv in the run directory). Default: null (not checked).
+  min_cover_m: 0.6
+  # Span over which curvature is measured [m], > 0: the circle through the centreline
+  # at chainage s - span/2, s, s + span/2 (HDD practice: a rod or joint length, 3 m;
+  # in-line inspection uses similar chords). Shorter spans resolve tighter bends but
+  # have larger sigma. Default: 3.
+  curvature_span_m: 3
+  # Spacing of the chainage ticks and labels in asbuilt.dxf and asbuilt_sheet.pdf [m],
+  # > 0. Default: 10.
+  tick_interval_m: 10
+
+# surface.csv (optional file in the run directory, not a key): ground points for the
+# depth of cover, columns lat, lon [deg], h [m, ellipsoidal like gnss.csv] and optional
+# sigma_u [m] — e.g. a GNSS walk over the route. Each point is projected onto the
+# estimated route in plan; points more than 2 m from it are not used
+# (graphmap.asbuilt.SURFACE_MAX_OFFSET_M), and the ground under the centreline is
+# interpolated linearly along chainage between the points used. Never extrapolated:
+# before the first point, after the last and across a gap of more than 10 m between two
+# (SURFACE_MAX_GAP_M) the depth is null, and the report says which stretches are
+# not covered. Depth sigma = sqrt(sigma_u(centreline)^2 + sigma_u(ground)^2); without
+# a sigma_u column the ground is taken as exact (the report says so).

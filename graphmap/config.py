@@ -72,6 +72,23 @@ class SiteConfig:
     origin_h_m: float
 
 
+DEFAULT_CURVATURE_SPAN_M = 3.0  # chord span of the bend-radius estimate (graphmap.asbuilt)
+DEFAULT_TICK_INTERVAL_M = 10.0  # chainage ticks and labels of the as-built drawing and sheet
+
+
+@dataclass(frozen=True)
+class PipeConfig:
+    """run.yaml ``pipe``: the product installed and its limits (graphmap.asbuilt). Every
+    field optional; a limit that is None is not checked."""
+
+    outer_diameter_m: float | None = None  # D: bending strain = D/2 x curvature; crown = centreline + D/2
+    min_bend_radius_m: float | None = None  # the product's allowable bend radius
+    max_bending_strain: float | None = None  # allowable bending strain [-] (e.g. 0.025 = 2.5 %)
+    min_cover_m: float | None = None  # required depth of cover over the crown
+    curvature_span_m: float = DEFAULT_CURVATURE_SPAN_M  # span the curvature is measured over
+    tick_interval_m: float = DEFAULT_TICK_INTERVAL_M  # chainage ticks/labels in the DXF and the sheet
+
+
 @dataclass(frozen=True)
 class RunConfig:
     format: str
@@ -83,3 +100,4 @@ class RunConfig:
     site: SiteConfig | None = None
     stationary_s: tuple[tuple[float, float], ...] | None = None  # still windows, when known
     pipe_section_m: float | None = None  # length of the straight pipe sections, when known
+    pipe: PipeConfig = PipeConfig()  # the product and its limits (run.yaml ``pipe``)

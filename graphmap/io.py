@@ -24,6 +24,10 @@ file                        required columns / contents
                                      h, vn ve vd [m/s], roll pitch heading
                                      [deg] (radians in memory)
 ``sim_truth.yaml``          no       simulator truth (``SIM_TRUTH_KEYS``)
+``surface.csv``             no       ``SURFACE_COLUMNS``: ground points lat lon
+                                     [deg], h [m, ellipsoidal]; optional
+                                     ``sigma_u`` [m] (depth of cover,
+                                     ``graphmap.asbuilt``)
 =========================== ======== ==========================================
 
 (*) Fixes may instead come from RTKLIB ``.pos`` files of the still occupations,
@@ -79,12 +83,15 @@ import yaml
 
 from graphmap import units
 from graphmap.config import (
+    DEFAULT_CURVATURE_SPAN_M,
     DEFAULT_STATION_INTERVAL_M,
+    DEFAULT_TICK_INTERVAL_M,
     RUN_FORMAT,
     GnssConfig,
     ImuModel,
     OdometerModel,
     OutputConfig,
+    PipeConfig,
     PosFile,
     RunConfig,
     SiteConfig,
@@ -93,6 +100,7 @@ from graphmap.errors import InputError
 from graphmap.geodesy import check_projected_crs
 from graphmap.rundata import (
     GnssFix,
+    GroundSurface,
     ImuData,
     Markers,
     OdometerData,
@@ -112,6 +120,7 @@ MARKERS_CSV = "markers.csv"
 TRUTH_CSV = "truth.csv"
 TRUTH_TRAJECTORY_CSV = "truth_trajectory.csv"
 SIM_TRUTH_YAML = "sim_truth.yaml"
+SURFACE_CSV = "surface.csv"
 
 # --- columns per table -----------------------------------------------------------
 IMU_COLUMNS = ("t", "wx", "wy", "wz", "fx", "fy", "fz")
@@ -125,6 +134,8 @@ GNSS_REQUIRED_NAMES = ("entry", "exit")
 MARKER_COLUMNS = ("t", "chainage")
 TRUTH_COLUMNS = ("chainage", "lat", "lon", "h")
 TRUTH_TRAJECTORY_COLUMNS = ("t", "lat", "lon", "h", "vn", "ve", "vd", "roll", "pitch", "heading")
+SURFACE_COLUMNS = ("lat", "lon", "h")
+SURFACE_OPTIONAL_COLUMNS = ("sigma_u",)
 
 # --- run.yaml defaults (the one place; configs/run_example.yaml documents them) ---
 DEFAULT_IMU_AXES = "FRD"
@@ -151,7 +162,9 @@ NAMED_AXES = {
 ROTATION_TOLERANCE = 1e-6  # |R^T R - I| and |det R - 1| allowed for a matrix in imu.axes
 
 RUN_TOP_KEYS = ("format", "name", "imu", "odometer", "gnss", "output", "site", "stationary_s",
-                "pipe_section_m")
+                "pipe_section_m", "pipe")
+PIPE_KEYS = ("outer_diameter_m", "min_bend_radius_m", "max_bending_strain", "min_cover_m", "curvature_span_m",
+             "tick_interval_m")
 RUN_REQUIRED_TOP_KEYS = ("format", "name", "imu", "odometer")
 IMU_KEYS = ("axes", "gyro_noise_deg_per_s_rthz", "gyro_bias_instability_deg_per_h",
             "accel_noise_m_per_s2_rthz", "accel_bias_instability_m_per_s2", "bias_correlation_time_s")
@@ -238,9 +251,31 @@ def parse_run_config(text: str, path: str | Path = RUN_YAML) -> RunConfig:
     if "pipe_section_m" in top and not y.is_null(top["pipe_section_m"][1]):
         pipe_section = y.number(top["pipe_section_m"][1], "pipe_section_m", positive=True)
 
+    pipe = PipeConfig()
+    if "pipe" in top and not y.is_null(top["pipe"][1]):
+        pipe = _parse_pipe(y, top["pipe"][1], top["pipe"][0])
+
     return RunConfig(format=fmt, name=name, imu=imu, odometer=odometer,
                      gnss=GnssConfig(lever_arm_b_m=gnss_lever, pos_files=pos_files), output=OutputConfig(crs=crs, station_interval_m=station_interval),
-                     site=site, stationary_s=stationary, pipe_section_m=pipe_section)
+                     site=site, stationary_s=stationary, pipe_section_m=pipe_section, pipe=pipe)
+
+
+def _parse_pipe(y: NodeReader, node: yaml.Node, owner: yaml.Node) -> PipeConfig:
+    """run.yaml ``pipe``: the product and its limits (every key optional, null = not given)."""
+    p = y.mapping(node, "pipe", PIPE_KEYS, owner=owner)
+
+    def num(key: str, default, **kw):
+        if key not in p or y.is_null(p[key][1]):
+            return default
+        return y.number(p[key][1], f"pipe.{key}", **kw)
+
+    return PipeConfig(
+        outer_diameter_m=num("outer_diameter_m", None, positive=True),
+        min_bend_radius_m=num("min_bend_radius_m", None, positive=True),
+        max_bending_strain=num("max_bending_strain", None, positive=True, maximum=1.0),
+        min_cover_m=num("min_cover_m", None, minimum=0.0),
+        curvature_span_m=num("curvature_span_m", DEFAULT_CURVATURE_SPAN_M, positive=True),
+        tick_interval_m=num("tick_interval_m", DEFAULT_TICK_INTERVAL_M, positive=True))
 
 
 def _parse_axes(y: NodeReader, node: yaml.Node) -> tuple[np.ndarray, str]:
@@ -424,6 +459,12 @@ def run_config_to_yaml(cfg: RunConfig) -> str:
         lines.append(f"stationary_s: {_ywindows(cfg.stationary_s)}")
     if cfg.pipe_section_m is not None:
         lines.append(f"pipe_section_m: {_yfloat(cfg.pipe_section_m)}")
+    if cfg.pipe != PipeConfig():
+        lines.append("pipe:")
+        for key in PIPE_KEYS:
+            v = getattr(cfg.pipe, key)
+            if v is not None:
+                lines.append(f"  {key}: {_yfloat(v)}")
     return "\n".join(lines) + "\n"
 
 
@@ -735,6 +776,28 @@ def read_truth_trajectory(path: str | Path) -> TruthTrajectory:
     )
 
 
+def read_surface(path: str | Path) -> GroundSurface:
+    """surface.csv: ground points ``lat, lon, h[, sigma_u]`` (h ellipsoidal, as gnss.csv;
+    sigma_u > 0 when given). At least two points."""
+    path = Path(path)
+    c = _read_numeric_csv(path, SURFACE_COLUMNS, SURFACE_OPTIONAL_COLUMNS, min_rows=2)
+    _require_range(path, c["lat"], "lat", -90.0, 90.0)
+    _require_range(path, c["lon"], "lon", -180.0, 180.0)
+    sig = c.get("sigma_u")
+    if sig is not None and not np.all(sig > 0):
+        i = int(np.flatnonzero(~(sig > 0))[0])
+        raise InputError(path, i + 2, f"column 'sigma_u': sigma must be positive, got {float(sig[i])!r}")
+    return GroundSurface(lat_deg=c["lat"], lon_deg=c["lon"], h_m=c["h"], sigma_u_m=sig)
+
+
+def _write_surface(run: Run, d: Path) -> None:
+    sf = run.surface
+    cols = {"lat": sf.lat_deg, "lon": sf.lon_deg, "h": sf.h_m}
+    if sf.sigma_u_m is not None:
+        cols["sigma_u"] = sf.sigma_u_m
+    _write_csv(d / SURFACE_CSV, cols)
+
+
 def load_run(directory: str | Path) -> Run:
     """Load and validate a run directory (see the module docstring)."""
     d = Path(directory)
@@ -750,8 +813,9 @@ def load_run(directory: str | Path) -> Run:
             if (d / TRUTH_TRAJECTORY_CSV).exists() else None)
     sim_truth = (parse_sim_truth(_read_text(d / SIM_TRUTH_YAML), d / SIM_TRUTH_YAML)
                  if (d / SIM_TRUTH_YAML).exists() else None)
+    surface = read_surface(d / SURFACE_CSV) if (d / SURFACE_CSV).exists() else None
     run = Run(config=config, imu=imu, odometer=odometer, gnss=gnss, markers=markers, truth=truth,
-              truth_trajectory=traj, sim_truth=sim_truth, directory=d)
+              truth_trajectory=traj, sim_truth=sim_truth, directory=d, surface=surface)
     # physical plausibility (errors raise; warnings and IMU spike repairs land on run.findings)
     from graphmap.plausibility import check_run
     return check_run(run)[0]
@@ -849,6 +913,8 @@ def write_run(run: Run, directory: str | Path, *, overwrite: bool = False) -> Pa
             _write_truth_trajectory(run, tmp)
         if run.sim_truth is not None:
             _write_sim_truth(run, tmp)
+        if run.surface is not None:
+            _write_surface(run, tmp)
     return target
 
 

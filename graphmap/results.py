@@ -116,6 +116,28 @@ class Quality:
 
 
 @dataclass(frozen=True)
+class JointPositionCovariance:
+    """The smoother's joint posterior of neighbouring keyframe positions (factor graph,
+    ``graphmap.graph.joint``), what bend radius sigma needs (``graphmap.asbuilt``):
+    ``cov_m2[k, d] = Cov(p_k, p_{k+d})`` in ``n`` (3 x 3, e/n/u), d = 0 .. band; blocks past
+    the last keyframe are zero. Pairs further apart than ``band`` keyframes are not kept."""
+
+    t_s: np.ndarray  # (K,) keyframe times
+    p_n_m: np.ndarray  # (K, 3) keyframe positions
+    cov_m2: np.ndarray  # (K, band + 1, 3, 3)
+
+    @property
+    def band(self) -> int:
+        return int(self.cov_m2.shape[1]) - 1
+
+    def cov(self, i: int, j: int) -> np.ndarray:
+        """Cov(p_i, p_j) (3 x 3); KeyError beyond the band."""
+        if abs(i - j) > self.band:
+            raise KeyError(f"keyframes {i} and {j} are more than {self.band} apart")
+        return self.cov_m2[i, j - i] if j >= i else self.cov_m2[j, i - j].T
+
+
+@dataclass(frozen=True)
 class TrajectoryEstimate:
     method: str
     frame: LocalFrame
@@ -130,3 +152,4 @@ class TrajectoryEstimate:
     runtime_s: float = 0.0  # wall time of the estimation itself
     notes: tuple[str, ...] = ()  # human-readable remarks for the report
     quality: Quality | None = None  # the adjustment's self-test (graphmap.integrity)
+    joint_position_cov: JointPositionCovariance | None = None  # neighbouring keyframes' joint posterior (FG only)

@@ -89,6 +89,16 @@ class SimulationTruth:
 
 
 @dataclass(frozen=True)
+class GroundSurface:
+    """surface.csv: ground points over the route (e.g. a GNSS walk), for the depth of cover."""
+
+    lat_deg: np.ndarray
+    lon_deg: np.ndarray
+    h_m: np.ndarray  # ellipsoidal, as gnss.csv
+    sigma_u_m: np.ndarray | None = None  # 1-sigma of h, when given
+
+
+@dataclass(frozen=True)
 class Run:
     config: RunConfig
     imu: ImuData
@@ -100,6 +110,7 @@ class Run:
     sim_truth: SimulationTruth | None = None
     directory: Path | None = None  # where it was loaded from, if anywhere
     findings: tuple = ()  # plausibility warnings at load (graphmap.plausibility.Finding)
+    surface: GroundSurface | None = None  # surface.csv, when the run directory has one
 
     def fix(self, name: str) -> GnssFix:
         for f in self.gnss:

@@ -24,6 +24,7 @@ from graphmap import alignment as _alignment
 from graphmap.graph.builder import CAL_KEY, GraphBuilder, kernel_weight
 from graphmap.graph import pipefactors as _pipe
 from graphmap.graph.densify import densify
+from graphmap.graph import joint as _joint
 from graphmap.graph.options import GraphOptions
 from graphmap.graph.ordering import pass_ordering
 from graphmap.integrity import assess_graph
@@ -135,6 +136,7 @@ def trajectory_from_solution(builder: GraphBuilder, graph, sol, o: GraphOptions,
         if m is not None:
             sigma_kf = np.sqrt(np.maximum(np.diagonal(m.cov_p_n_m2, axis1=1, axis2=2), 0.0))
             cal_sigma = tuple(float(s) for s in np.sqrt(np.diag(m.cov_other[CAL_KEY])))
+    joint = _joint.keyframe_joint(graph, sol, [Xk(k) for k in range(K)], builder, prepare, notes) if m else None
 
     r = builder.distance_residuals(sol)
     w = kernel_weight(o.odometer_kernel, o.odometer_kernel_threshold, r)
@@ -159,4 +161,4 @@ def trajectory_from_solution(builder: GraphBuilder, graph, sol, o: GraphOptions,
                                         stated_scale_error_sigma=float(builder.calibration_prior_sigma[0])),
         robust_weights=RobustWeights(t_mid, w),
         stationary_s=builder.stationary_s, runtime_s=time.perf_counter() - t_start, notes=tuple(notes),
-        quality=quality)
+        quality=quality, joint_position_cov=joint)
