@@ -26,8 +26,15 @@ replaced as a whole):
                            (EGM96 heights if PROJ has the geoid grid, else ellipsoidal, said
                            in its description; see ``centreline_kml``)
 ``metrics.json``           always: ``quality`` (the verdict, ``integrity.quality_to_dict``;
-                           null for a method without one); with truth also
+                           null for a method without one); ``asbuilt`` (bend radius,
+                           strain, depth of cover, limit violations:
+                           ``asbuilt.as_built_to_dict``); with truth also
                            ``evaluate.metrics_to_dict``
+``asbuilt.dxf``            the as-built drawing in the run's projected CRS (``graphmap.cad``)
+``asbuilt_survey.csv``     the HDD as-built table: station, easting, northing, elevation,
+                           depth of cover, sigma, bend radius (``graphmap.cad``)
+``asbuilt_sheet.pdf``      one-page as-built sheet, plan above profile (``graphmap.sheet``;
+                           with the figures only)
 ``resolved_config.yaml``   the configuration the caller resolved (passed in as a dict)
 ``plan.png`` ...           figures from ``graphmap.plots.method_figures``
 ``report.html``            ``graphmap.report.render_report``, self-contained
@@ -51,6 +58,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from graphmap.asbuilt import as_built, as_built_to_dict
+from graphmap.cad import write_dxf, write_survey_table
 from graphmap.calibration import stated_calibration_check
 from graphmap.config import DEFAULT_STATION_INTERVAL_M
 from graphmap.evaluate import Centreline, Metrics, centreline, gnss_residuals, metrics, metrics_to_dict
@@ -70,6 +79,9 @@ CENTRELINE_GPKG = "centreline.gpkg"
 GEOJSON_LAYERS = {"centreline": CENTRELINE_GEOJSON, "stations": STATIONS_GEOJSON}  # layer -> file
 HEIGHT_REFERENCE = "WGS84 ellipsoidal"
 CENTRELINE_KML = "centreline.kml"
+ASBUILT_DXF = "asbuilt.dxf"
+ASBUILT_SURVEY_CSV = "asbuilt_survey.csv"
+ASBUILT_SHEET_PDF = "asbuilt_sheet.pdf"
 METRICS_JSON = "metrics.json"
 RESOLVED_CONFIG = "resolved_config.yaml"
 REPORT_HTML = "report.html"
@@ -284,11 +296,13 @@ def write_centreline_kml(path: str | Path, cl: Centreline, run_name: str = "") -
 
 # --- metrics.json, resolved configuration ------------------------------------------------
 def write_metrics_json(path: str | Path, m: Metrics | None, quality: Quality | None = None,
-                       calibration: OdometerCalibration | None = None) -> Path:
-    """``{"quality": ..., "calibration_vs_run_yaml": ..., <metrics_to_dict(m) when there is truth>}``."""
+                       calibration: OdometerCalibration | None = None, asbuilt: Mapping | None = None) -> Path:
+    """``{"quality": ..., "calibration_vs_run_yaml": ..., "asbuilt": ..., <metrics_to_dict(m) when
+    there is truth>}``."""
     chk = stated_calibration_check(calibration)
     d = {"quality": None if quality is None else quality_to_dict(quality),
-         "calibration_vs_run_yaml": None if chk is None else dataclasses.asdict(chk)}
+         "calibration_vs_run_yaml": None if chk is None else dataclasses.asdict(chk),
+         "asbuilt": None if asbuilt is None else dict(asbuilt)}
     if m is not None:
         d.update(metrics_to_dict(m))
     return atomic_write_text(path, json.dumps(d, indent=2, allow_nan=False) + "\n")
@@ -348,7 +362,15 @@ def write_method_outputs(out_dir: str | Path, run: Run, est: TrajectoryEstimate,
         files += write_geojson(tmp, cl, run, est, station_interval_m)
         write_centreline_kml(tmp / CENTRELINE_KML, cl, name)
         files.append(CENTRELINE_KML)
-        write_metrics_json(tmp / METRICS_JSON, m, est.quality, est.calibration)
+        asb = as_built(cl, est, run)
+        write_dxf(tmp / ASBUILT_DXF, cl, run, est)
+        write_survey_table(tmp / ASBUILT_SURVEY_CSV, cl, asb, station_interval_m)
+        files += [ASBUILT_DXF, ASBUILT_SURVEY_CSV]
+        if figures:
+            from graphmap.sheet import sheet_pdf_bytes
+            (tmp / ASBUILT_SHEET_PDF).write_bytes(sheet_pdf_bytes(cl, run, est, asb))
+            files.append(ASBUILT_SHEET_PDF)
+        write_metrics_json(tmp / METRICS_JSON, m, est.quality, est.calibration, as_built_to_dict(asb))
         files.append(METRICS_JSON)
         write_resolved_config(tmp / RESOLVED_CONFIG, resolved_config)
         files.append(RESOLVED_CONFIG)
@@ -359,7 +381,7 @@ def write_method_outputs(out_dir: str | Path, run: Run, est: TrajectoryEstimate,
         from graphmap.report import render_report
         files.append(REPORT_HTML)
         atomic_write_text(tmp / REPORT_HTML, render_report(
-            run, est, cl, m, pngs, resolved_config=_plain(resolved_config), files=files))
+            run, est, cl, m, pngs, resolved_config=_plain(resolved_config), files=files, asbuilt=asb))
         _make_readable(tmp)
     log.info("%s: wrote %d files to %s", est.method, len(files), out_dir)
     return out_dir

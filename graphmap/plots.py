@@ -178,6 +178,13 @@ def profile_figure(cl: Centreline, run: Run | None = None) -> Figure:
         ax.plot(tr[1][i], tr[2][i], **{**TRUTH_STYLE, "label": tr[3]})
     i = thin(len(ch), up)
     ax.plot(ch[i], up[i], color=EST_COLOR, lw=1.2, label=f"estimate ({cl.method})")
+    if run is not None and run.surface is not None:  # the ground line (surface.csv), where it covers
+        from graphmap.asbuilt import depth_of_cover
+
+        dp = depth_of_cover(cl, run.surface, cl.frame, run.config.pipe.outer_diameter_m)
+        ground_up = dp.ground_h_m - cl.h_m + up  # ellipsoidal height difference added to the centreline's up
+        i = thin(len(ch), np.nan_to_num(ground_up))
+        ax.plot(ch[i], ground_up[i], color="saddlebrown", lw=1.4, label="ground (surface.csv)")
     ax.set_xlabel("chainage [m]")
     ax.set_ylabel("up [m] (relative to the site origin)")
     ax.set_title(f"Profile — {cl.method}")
@@ -270,7 +277,48 @@ def weights_figure(estimates: list[TrajectoryEstimate], threshold: float = 0.5) 
     return fig
 
 
-METHOD_FIGURES = ("plan", "profile", "error_chainage", "uncertainty", "robust_weights")
+def bends_figure(cl: Centreline, run: Run, est: TrajectoryEstimate) -> Figure:
+    """Curvature (with bend radius on the right axis labels) and bending strain along chainage,
+    +/- 2 sigma from the joint posterior where the method has it, and the run.yaml limits."""
+    from graphmap.asbuilt import bend_profile
+
+    pipe = run.config.pipe
+    b = bend_profile(cl, est, pipe)
+    strain = b.strain is not None
+    fig, axes = _new_figure(10, 6.0 if strain else 3.6, nrows=2 if strain else 1, sharex=True)
+    s, k = b.chainage_m, b.curvature_per_m
+    ax = axes[0]
+    if b.sigma_curvature_per_m is not None:
+        sk = SIGMA_BAND_K * b.sigma_curvature_per_m
+        ax.fill_between(s, np.maximum(k - sk, 0), k + sk, color=BAND_COLOR, alpha=0.25, lw=0,
+                        label=f"±{SIGMA_BAND_K:g}σ (joint posterior)")
+    ax.plot(s, k, color=EST_COLOR, lw=1.2, label=f"curvature over {b.span_m:g} m ({cl.method})")
+    if pipe.min_bend_radius_m is not None:
+        ax.axhline(1.0 / pipe.min_bend_radius_m, color="tab:red", ls="--",
+                   label=f"limit: R = {pipe.min_bend_radius_m:g} m")
+    ax.set_ylabel("curvature [1/m]\n(bend radius = 1/curvature)")
+    title = "Curvature / bend radius" + ("" if b.sigma_curvature_per_m is not None else " (σ not available)")
+    ax.set_title(title)
+    if strain:
+        e = 100 * b.strain
+        a2 = axes[1]
+        if b.sigma_strain is not None:
+            se = 100 * SIGMA_BAND_K * b.sigma_strain
+            a2.fill_between(s, np.maximum(e - se, 0), e + se, color=BAND_COLOR, alpha=0.25, lw=0,
+                            label=f"±{SIGMA_BAND_K:g}σ")
+        a2.plot(s, e, color=EST_COLOR, lw=1.2, label=f"bending strain (D = {pipe.outer_diameter_m:g} m)")
+        if pipe.max_bending_strain is not None:
+            a2.axhline(100 * pipe.max_bending_strain, color="tab:red", ls="--",
+                       label=f"limit {100 * pipe.max_bending_strain:g} %")
+        a2.set_ylabel("bending strain [%]")
+    axes[-1].set_xlabel("chainage [m]")
+    for a in axes:
+        a.grid(True, alpha=0.3)
+        a.legend(loc="upper left", fontsize=8)
+    return fig
+
+
+METHOD_FIGURES = ("plan", "profile", "error_chainage", "uncertainty", "robust_weights", "bends")
 
 
 def method_figure_stems(cl: Centreline, m: Metrics | None, est: TrajectoryEstimate | None = None) -> list[str]:
@@ -284,6 +332,8 @@ def method_figure_stems(cl: Centreline, m: Metrics | None, est: TrajectoryEstima
         out.append("uncertainty")
     if est is not None and est.robust_weights is not None and len(est.robust_weights.t_s):
         out.append("robust_weights")
+    if est is not None and cl.length_m > 0:
+        out.append("bends")
     return out
 
 
@@ -300,6 +350,8 @@ def method_figure(stem: str, cl: Centreline, run: Run | None, m: Metrics | None,
         return uncertainty_figure(cl)
     if stem == "robust_weights":
         return weights_figure([est])
+    if stem == "bends":
+        return bends_figure(cl, run, est)
     raise ValueError(f"unknown figure {stem!r}; choose from {', '.join(METHOD_FIGURES)}")
 
 

@@ -35,6 +35,7 @@ ACCEPTABLE_M = 0.30  # 30 cm acceptable
 LENGTH_FRACTION = 0.005  # China: 0.5 % of length
 
 FIGURE_CAPTIONS = {
+    "bends": "Curvature, bend radius and bending strain along chainage with ±2σ (joint posterior), and the limits.",
     "plan": "Plan: estimated centreline with its ±2σ cross-track band, truth and GNSS fixes "
             "(local east/north at the site origin, equal scale).",
     "profile": "Profile: height along chainage with the ±2σ band.",
@@ -288,9 +289,75 @@ def _gnss_check(est: TrajectoryEstimate, run: Run) -> str:
               "the rest of the data; the estimate uses every fix with its sigma.</p>")
 
 
+def _asbuilt(a) -> str:
+    """The bend/strain/cover section (``graphmap.asbuilt.AsBuilt``)."""
+    from graphmap.asbuilt import Z95_ONE_SIDED, max_with_sigma, station_label
+
+    b, p = a.bends, a.pipe
+    i = max_with_sigma(b)
+    has_sig = b.sigma_curvature_per_m is not None
+
+    def pm(v, s, d, unit=""):
+        return _f(v, d, unit) if s is None or not math.isfinite(s) else f"{v:.{d}f} ± {s:.{d}f}{unit}"
+
+    rows = [("Curvature span", f"{b.span_m:g} m (circle through s − span/2, s, s + span/2; stations every "
+                               f"{(b.chainage_m[1] - b.chainage_m[0]) if len(b.chainage_m) > 1 else 0:g} m)"),
+            ("σ of curvature", _e("from the smoother's joint posterior of neighbouring positions" if has_sig
+                                  else b.sigma_source))]
+    if i is not None:
+        sk = b.sigma_curvature_per_m[i] if has_sig else None
+        rows.append(("Tightest bend", _e(f"R = {pm(b.radius_m[i], None if sk is None else b.sigma_radius_m[i], 1, ' m')}"
+                                         f" at {station_label(b.chainage_m[i])} (curvature "
+                                         f"{pm(b.curvature_per_m[i], sk, 4, ' 1/m')})")))
+        if b.strain is not None:
+            ss = None if b.sigma_strain is None else b.sigma_strain[i]
+            rows.append(("Largest bending strain", _e(f"{pm(100 * b.strain[i], None if ss is None else 100 * ss, 3)} %"
+                                                      f" (D = {p.outer_diameter_m:g} m)")))
+    else:
+        rows.append(("Tightest bend", "the centreline is shorter than the span"))
+    lim = [f"min bend radius {p.min_bend_radius_m:g} m" if p.min_bend_radius_m is not None else None,
+           f"max bending strain {100 * p.max_bending_strain:g} %" if p.max_bending_strain is not None else None,
+           f"min cover {p.min_cover_m:g} m" if p.min_cover_m is not None else None]
+    rows.append(("Limits (run.yaml pipe)", _e(", ".join(x for x in lim if x) or "none given")))
+    if a.depth is not None:
+        d = a.depth
+        ok = np.isfinite(d.depth_m)
+        if ok.any():
+            j = int(np.nanargmin(d.depth_m))
+            rows.append(("Shallowest cover", _e(f"{pm(d.depth_m[j], None if d.sigma_m is None else d.sigma_m[j], 2, ' m')}"
+                                                f" at {station_label(d.chainage_m[j])}, over the "
+                                                f"{'crown' if d.crown_offset_m else 'centreline'}")))
+        rows.append(("Surface coverage", _e(f"{100 * ok.mean():.0f} % of the chainage; {d.points_used} of "
+                                            f"{d.points_total} surface.csv points used")))
+    else:
+        rows.append(("Depth of cover", "no surface.csv in the run directory: not computed"))
+    out = _kv(rows)
+    if a.violations:
+        vr = []
+        for v in a.violations:
+            d = 1 if v.quantity == "bend radius" else (5 if v.quantity == "bending strain" else 2)
+            val = pm(v.value, v.sigma, d)
+            sig = ("not available" if v.significant is None else ("yes" if v.significant else "no"))
+            vr.append([_e(v.quantity), _e(f"{station_label(v.start_m)} – {station_label(v.end_m)}"),
+                       _e(station_label(v.worst_chainage_m)), _e(val), _f(v.limit, d), sig])
+        out += ("<h3>Stretches beyond a limit</h3>"
+                + _table(["quantity", "chainage", "worst at", "worst value ± σ", "limit", "significant (95 %)"],
+                         vr, left_cols=3)
+                + f'<p class="small">Significant: (value − limit)/σ &gt; {Z95_ONE_SIDED} at the worst station '
+                  "(one-sided 95 %; the radius tested on the curvature). A stretch that is not significant may be "
+                  "noise; one that is, is beyond the limit with 95 % confidence.</p>")
+    elif any(x for x in lim):
+        out += "<p>No stretch beyond a limit.</p>"
+    notes = list(a.notes) + (list(a.depth.notes) if a.depth is not None else [])
+    if notes:
+        out += "<ul>" + "".join(f"<li>{_e(n)}</li>" for n in notes) + "</ul>"
+    return out
+
+
 def render_report(run: Run, est: TrajectoryEstimate, cl: Centreline, m: Metrics | None,
                   figures: Mapping[str, bytes], *, resolved_config: Mapping | None = None,
-                  files: Sequence[str] = (), generated_utc: _dt.datetime | None = None) -> str:
+                  files: Sequence[str] = (), generated_utc: _dt.datetime | None = None,
+                  asbuilt=None) -> str:
     """The whole report page as a string. ``figures`` maps a figure stem (see
     ``FIGURE_CAPTIONS``) to PNG bytes; ``files`` lists the deliverables beside it."""
     when = generated_utc or _dt.datetime.now(_dt.timezone.utc)
@@ -316,6 +383,10 @@ def render_report(run: Run, est: TrajectoryEstimate, cl: Centreline, m: Metrics 
     if "uncertainty" in figures:
         body.append("<h2>Uncertainty</h2>")
         fig("uncertainty")
+    if asbuilt is not None:
+        body.append("<h2>As-built: bend radius, bending strain, depth of cover</h2>")
+        body.append(_asbuilt(asbuilt))
+        fig("bends")
     body.append("<h2>GNSS fixes against the estimate</h2>")
     body.append(_gnss_check(est, run))
     body.append("<h2>Calibration estimates</h2>")

@@ -70,7 +70,8 @@ def test_write_method_outputs_writes_every_deliverable(tmp_path):
     assert names == sorted(["centreline.csv", "centreline.gpkg", "centreline.geojson", "stations.geojson",
                             "centreline.kml", "metrics.json",
                             "resolved_config.yaml", "report.html", "plan.png", "profile.png",
-                            "error_chainage.png", "uncertainty.png", "robust_weights.png"])
+                            "error_chainage.png", "uncertainty.png", "robust_weights.png", "bends.png",
+                            "asbuilt.dxf", "asbuilt_survey.csv", "asbuilt_sheet.pdf"])
     m = json.loads((out / "metrics.json").read_text())
     assert m["markers"]["north"]["rms_m"] == pytest.approx(0.1, abs=1e-6)
     assert m["slips_s"] == [[pytest.approx(50.1), pytest.approx(51.9)]]
@@ -86,9 +87,12 @@ def test_metrics_json_without_truth_holds_only_the_quality_and_calibration_check
     out = write_method_outputs(tmp_path / "o", run, make_estimate(run), {}, figures=False)
     assert sorted(p.name for p in out.iterdir()) == sorted(
         ["centreline.csv", "centreline.gpkg", "centreline.geojson", "stations.geojson", "centreline.kml",
-         "metrics.json", "resolved_config.yaml", "report.html"])
+         "metrics.json", "resolved_config.yaml", "report.html", "asbuilt.dxf", "asbuilt_survey.csv"])
     # this estimate has no verdict, and no prior on k to check against
-    assert json.loads((out / "metrics.json").read_text()) == {"quality": None, "calibration_vs_run_yaml": None}
+    m = json.loads((out / "metrics.json").read_text())
+    assert {k: m[k] for k in ("quality", "calibration_vs_run_yaml")} == {"quality": None, "calibration_vs_run_yaml": None}
+    assert set(m) == {"quality", "calibration_vs_run_yaml", "asbuilt"}
+    assert "not available" in m["asbuilt"]["sigma_source"]
 
 
 def test_outputs_are_atomic_on_failure(tmp_path):

@@ -67,7 +67,7 @@ def test_report_is_self_contained_and_parses(tmp_path):
     assert not any(t == "script" for t, _ in p.tags)
     assert not any(t == "link" for t, _ in p.tags)
     imgs = [a for t, a in p.tags if t == "img"]
-    assert len(imgs) == 5  # plan, profile, error, uncertainty, weights
+    assert len(imgs) == 6  # plan, profile, error, uncertainty, weights, bends
     for a in imgs:
         assert a["src"].startswith("data:image/png;base64,")
         assert base64.b64decode(a["src"].split(",", 1)[1])[:8] == b"\x89PNG\r\n\x1a\n"
@@ -113,7 +113,7 @@ def test_method_figures_have_labels_legends_and_equal_plan():
     run, est = _rich_case()
     cl = centreline(est, None)
     figs = method_figures(cl, run, metrics(est, run, cl=cl), est)
-    assert set(figs) == {"plan", "profile", "error_chainage", "uncertainty", "robust_weights"}
+    assert set(figs) == {"plan", "profile", "error_chainage", "uncertainty", "robust_weights", "bends"}
     plan = figs["plan"].axes[0]
     assert plan.get_aspect() == 1.0
     assert plan.get_xlabel() == "east [m]" and plan.get_ylabel() == "north [m]"
