@@ -28,7 +28,7 @@ def test_workers_draw_the_same_bytes_as_the_calling_process(n_workers, split):
     cl, run, m, est = _results()
     with fw.FigureWorkers(workers=0) as here:
         expected = here.method_pngs(cl, run, m, est)
-    assert list(expected) == ["plan", "profile", "error_chainage", "uncertainty", "robust_weights"]
+    assert list(expected) == ["plan", "profile", "error_chainage", "uncertainty", "robust_weights", "bends"]
     with fw.FigureWorkers(workers=n_workers, split=split) as workers:
         assert len(workers._procs) == n_workers
         got = workers.method_pngs(cl, run, m, est)
