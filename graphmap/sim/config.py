@@ -46,6 +46,11 @@ class SimOdometer:
     # when set (benchmarks, via dataclasses.replace), run.yaml states exactly true k - offset,
     # whatever the calibration mode (0: the oracle). The true k is drawn as without it.
     scale_error_offset: float | None = None
+    # the wheel runs on at each stop (the intermediate stops and the exit, not the entry):
+    # run_on_m of extra distance counted over the run_on_s after the probe came to rest
+    # (the IMU is still): a wheel's inertia, a spring-loaded arm settling, the rope's recoil
+    run_on_m: float = 0.0
+    run_on_s: float = 1.0
 
 
 CALIBRATIONS = ("stated", "uncalibrated")
@@ -223,6 +228,8 @@ def _parse(root: Section) -> SimConfig:
         lever_arm_b_m=np.array(od.vector("lever_arm_b_m", 3)),
         slips_s=tuple(slips),
         calibration=_calibration(od),
+        run_on_m=od.number("run_on_m", 0.0, minimum=0.0),
+        run_on_s=od.number("run_on_s", 1.0, positive=True),
     )
     od.finish()
 

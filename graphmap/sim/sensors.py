@@ -75,9 +75,12 @@ def wheel_speed_o(states: TrueStates, lever_b_m: np.ndarray, mount_pitch_rad: fl
 
 def odometer_counts(t_s: np.ndarray, speed_o_m_per_s: np.ndarray, metres_per_pulse: float,
                     scale_error: float, velocity_noise_m_per_s: float,
-                    slips_s: tuple[tuple[float, float], ...], rng: np.random.Generator) -> np.ndarray:
+                    slips_s: tuple[tuple[float, float], ...], rng: np.random.Generator,
+                    run_on_at_s: tuple[float, ...] = (), run_on_m: float = 0.0, run_on_s: float = 1.0) -> np.ndarray:
     """Cumulative pulses. The wheel turns (1 + k) times the true distance, plus wheel
-    jitter (white velocity noise while moving); during a slip it does not turn."""
+    jitter (white velocity noise while moving); during a slip it does not turn. At each
+    time in ``run_on_at_s`` (the probe has just come to rest) the wheel runs on: it turns
+    ``run_on_m`` more, at a constant rate over ``run_on_s``, while the probe stands."""
     dt = np.diff(t_s)
     increments = (1.0 + scale_error) * 0.5 * (speed_o_m_per_s[1:] + speed_o_m_per_s[:-1]) * dt
     moving = np.abs(speed_o_m_per_s[1:]) > 1e-3
@@ -85,6 +88,10 @@ def odometer_counts(t_s: np.ndarray, speed_o_m_per_s: np.ndarray, metres_per_pul
     t_mid = 0.5 * (t_s[1:] + t_s[:-1])
     for t0, t1 in slips_s:
         increments[(t_mid >= t0) & (t_mid < t1)] = 0.0
+    if run_on_m > 0.0:
+        for ta in run_on_at_s:
+            lo, hi = np.clip(t_s[:-1], ta, ta + run_on_s), np.clip(t_s[1:], ta, ta + run_on_s)
+            increments += run_on_m * (hi - lo) / run_on_s
     distance = np.concatenate([[0.0], np.cumsum(increments)])
     distance = np.maximum.accumulate(distance)  # a wheel only rolls forward
     return np.floor(distance / metres_per_pulse + 1e-9).astype(np.int64)

@@ -162,7 +162,9 @@ def _pass(c: _Common, pipe: PipeGeometry, t0_s: float, slips_s, name: str,
     speed = wheel_speed_o(odo_states, cfg.odometer.lever_arm_b_m, c.mount_pitch_rad, c.mount_heading_rad)
     counts = odometer_counts(t_odo_local, speed, cfg.odometer.metres_per_pulse, c.k_true,
                              0.0 if c.ideal else cfg.odometer.velocity_noise_m_per_s,
-                             tuple((a - t0_s, b - t0_s) for a, b in slips_s), rng)
+                             tuple((a - t0_s, b - t0_s) for a, b in slips_s), rng,
+                             run_on_at_s=tuple(a for a, _ in motion.still_windows()[1:]),
+                             run_on_m=0.0 if c.ideal else cfg.odometer.run_on_m, run_on_s=cfg.odometer.run_on_s)
 
     # entry, the intermediate stops, exit (the fixes are occupied in the first and last)
     still = tuple((t0_s + a, t0_s + b) for a, b in motion.still_windows())
