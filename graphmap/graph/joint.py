@@ -39,8 +39,15 @@ def band_for_span(p_kf_n_m: np.ndarray, span_m: float, max_band: int = MAX_BAND)
     if len(p) < 2:
         return 0
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
-    j = np.searchsorted(s, s + SPAN_MARGIN * span_m, side="right")  # first keyframe beyond the window
-    need = int(np.max(np.minimum(j, len(s) - 1) - np.arange(len(s)))) + 2
+    # a chainage is bracketed by the keyframes either side of it: inside a still period only
+    # the last still keyframe can be a lower bracket, so the others do not widen the band
+    # (the 30 s still start made it 47 instead of ~15 on the reference run)
+    lower = np.flatnonzero(np.diff(s) > 0.01)  # moving: > 1 cm per keyframe (still jitter is < 4 mm)
+    if not len(lower):
+        return 1
+    j = np.searchsorted(s, s[lower] + SPAN_MARGIN * span_m, side="right")  # first keyframe beyond the window
+    end = int(np.searchsorted(s, s[-1] - 0.01, side="left"))  # the first keyframe at the end's chainage
+    need = int(np.max(np.minimum(j, end) - lower)) + 2
     return int(min(max(need, 1), max_band, len(p) - 1))
 
 
