@@ -178,9 +178,9 @@ def _with_quality(sm: OnlineSmoother, est: TrajectoryEstimate) -> TrajectoryEsti
 
     b = sm.builder
     graph = gtsam.NonlinearFactorGraph()
-    for f in sm._live_factors():
+    for f in sm.session.live_factors():
         graph.add(f)
-    sol = sm._isam.calculateBestEstimate()
+    sol = sm.session.isam.calculateBestEstimate()
     X = b.keys()[0]
     cov = cal = err = None
     try:

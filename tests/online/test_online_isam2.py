@@ -142,12 +142,12 @@ def test_indeterminate_cholesky_update_is_retried_on_qr(run, batch):
 
     def inject(live):
         if live.keyframe == 60 and not proxies:
-            proxies.append(_FailsOnce(sm._isam))
-            sm._isam = proxies[0]
+            proxies.append(_FailsOnce(sm.session.isam))
+            sm.session.isam = proxies[0]
 
     est = online.run_stream(run, sm, progress=inject)
     assert proxies and proxies[0].raised
-    assert sm._factorization == "QR"
+    assert sm.session.factorization == "QR"
     assert [x.keyframe for x in sm.history] == sorted({x.keyframe for x in sm.history})
     d = np.linalg.norm(est.p_n_m - batch.p_n_m, axis=1)
     assert d.max() <= 0.01, f"max {d.max():.4f} m"

@@ -111,7 +111,7 @@ def test_streaming_builder_factors_equal_the_batch_builders(run, gravity_correct
     assert b.n_keyframes == ref.n_keyframes
     np.testing.assert_array_equal(b.t_kf_s, ref.t_kf_s)
     assert b.anchor == ref.anchor
-    sol = sm._isam.calculateBestEstimate()
+    sol = sm.session.isam.calculateBestEstimate()
     for k in range(ref.n_keyframes):
         g_ref, g_on = ref.keyframe_factors(k), b.keyframe_factors(k)
         assert g_ref.size() == g_on.size()
@@ -130,18 +130,18 @@ def test_remade_builder_equals_the_one_grown_keyframe_by_keyframe(run, gravity_c
     online.run_stream(run, sm)
     al = sm.alignment
     rng = np.random.default_rng(1)
-    records = list(sm._records)
+    records = list(sm.grid.records)
     positions = [rng.normal(0, 10.0, 3) for _ in records]
     whole = sm._make_builder(al, go, positions)
     n_pre = whole.anchor + 1
-    sm._records = records[:n_pre]
+    sm.grid.records = records[:n_pre]
     try:
         grown = sm._make_builder(al, go, positions)
     finally:
-        sm._records = records
+        sm.grid.records = records
     for j in range(n_pre, len(records)):
         idx, t, count = records[j]
-        grown.extend(idx, t, grown.hold(*sm._raw(records[j - 1][0], idx)), count, positions[j - 1])
+        grown.extend(idx, t, grown.hold(*sm.buffers.raw(records[j - 1][0], idx)), count, positions[j - 1])
     assert whole.n_keyframes == grown.n_keyframes == len(records)
     assert whole.counts == grown.counts and whole.pulses == grown.pulses
     np.testing.assert_allclose(np.array(whole.R_chain0), np.array(grown.R_chain0), rtol=0, atol=1e-13)
@@ -183,10 +183,10 @@ def test_smoother_fed_by_hand(run):
     assert np.all(np.diff([x.keyframe for x in seen]) == 1)
     assert sm.current().gnss == ("entry", "exit")
     est = sm.final_estimate()
-    k_exit = sm._gnss_priors[-1].keyframe
+    k_exit = sm.fixes.priors[-1].keyframe
     assert sm.builder.t_kf_s[k_exit] == pytest.approx(0.5 * sum(windows[-1]), abs=0.51)
     p_exit = frame.geodetic_to_enu(run.fix("exit").lat_deg, run.fix("exit").lon_deg, run.fix("exit").h_m)
-    pose = sm._isam.calculateEstimatePose3(X(k_exit))
+    pose = sm.session.isam.calculateEstimatePose3(X(k_exit))
     p_est = pose.translation() + pose.rotation().matrix() @ np.asarray(run.config.gnss.lever_arm_b_m)
     assert np.linalg.norm(p_est - p_exit) < 0.05
     assert est.t_s[-1] == pytest.approx(imu.t_s[-1])
@@ -235,10 +235,10 @@ def test_calibration_chain_factors_are_the_batch_ones_on_c(run):
             sm.add_gnss(ev.fix, ev.t_s)
     b = sm.builder
     assert b.calibration_chain
-    est = sm._isam.calculateBestEstimate()
+    est = sm.session.isam.calculateBestEstimate()
     cal0 = est.atVector(gtsam.symbol("c", 0))
     n_odo = n_link = 0
-    for f in sm._live_factors():
+    for f in sm.session.live_factors():
         bf = b.batch_factor(f)
         c_keys = [k for k in f.keys() if gtsam.Symbol(k).chr() == ord("c")]
         if bf is None:
@@ -275,10 +275,10 @@ def test_frozen_keyframes_are_marginalised_and_kept_for_the_rebuild(run):
             else:
                 s.add_gnss(ev.fix, ev.t_s)
     K = sm.builder.n_keyframes
-    assert sm._marg_on and sm._n_marg >= K - 15
-    assert sm._isam.getLinearizationPoint().size() < 5 * 16
-    assert not sm._isam.valueExists(X(0)) and sm._marg_values.exists(X(0))
-    assert len(sm._live_factors()) == len(ref._live_factors())
+    assert sm.session.marg_on and sm.session.n_marg >= K - 15
+    assert sm.session.isam.getLinearizationPoint().size() < 5 * 16
+    assert not sm.session.isam.valueExists(X(0)) and sm.session.marg_values.exists(X(0))
+    assert len(sm.session.live_factors()) == len(ref.session.live_factors())
     # the newest keyframe's live estimate agrees with the full iSAM2's
     dp = np.linalg.norm(sm.current().p_n_m - ref.current().p_n_m)
     assert dp < 0.05
