@@ -21,14 +21,15 @@ import time
 import numpy as np
 
 from graphmap import alignment as _alignment
-from graphmap.graph.builder import CAL_KEY, GraphBuilder, kernel_weight
+from graphmap.graph.builder import CAL_KEY, GraphBuilder
 from graphmap.graph import pipefactors as _pipe
 from graphmap.graph.densify import densify
 from graphmap.graph import joint as _joint
+from graphmap.graph import solution as _solution
 from graphmap.graph.options import GraphOptions
 from graphmap.graph.ordering import pass_ordering
 from graphmap.integrity import assess_graph
-from graphmap.results import OdometerCalibration, RobustWeights, TrajectoryEstimate
+from graphmap.results import TrajectoryEstimate
 from graphmap.rundata import Run
 from graphmap.solvers.lm import optimize
 from graphmap.solvers.marginals import position_marginals
@@ -87,10 +88,7 @@ def solve_pass(builder: GraphBuilder, o: GraphOptions):
     final = builder.final_stage()
     graph, v_init = builder.build(final)
     if values is not None and final.quantisation == "state":
-        q = builder.quantisation_guess(values, stage)
-        Qk = builder.keys()[3]
-        for k in range(builder.n_keyframes):
-            values.insert(Qk(k), np.array([q[k]]))
+        _solution.insert_quantisation_states(builder, values, stage)
     x0 = values if values is not None else v_init
     res = optimize(graph, x0, lm, prepare=builder.prepare, ordering=pass_ordering(builder, x0, CAL_KEY),
                    last_keys=[CAL_KEY], name=f"LM final {final.kernel}/{final.quantisation}")
@@ -110,15 +108,9 @@ def trajectory_from_solution(builder: GraphBuilder, graph, sol, o: GraphOptions,
     position marginals, calibration, robust weights, densified to the output interval
     with the IMU. ``t_start`` (perf_counter) dates the runtime. ``prepare``: of every
     builder in ``graph`` (default ``builder.prepare``; see ``graphmap.solvers.lm``)."""
-    Xk, Vk, Bk = _pipe.keys_of(builder)
+    Xk = _pipe.keys_of(builder)[0]
     K = builder.n_keyframes
-    R_kf = np.array([sol.atPose3(Xk(k)).rotation().matrix() for k in range(K)])
-    p_kf = np.array([sol.atPose3(Xk(k)).translation() for k in range(K)])
-    v_kf = np.array([sol.atVector(Vk(k)) for k in range(K)])
-    biases = [sol.atConstantBias(Bk(k)) for k in range(K)]
-    ba = np.array([b.accelerometer() for b in biases])
-    bg = np.array([b.gyroscope() for b in biases])
-    cal = sol.atVector(CAL_KEY)
+    st = _solution.keyframe_states(builder, sol, CAL_KEY)
     notes = list(notes)
 
     sigma_kf = None
@@ -138,27 +130,24 @@ def trajectory_from_solution(builder: GraphBuilder, graph, sol, o: GraphOptions,
             cal_sigma = tuple(float(s) for s in np.sqrt(np.diag(m.cov_other[CAL_KEY])))
     joint = _joint.keyframe_joint(graph, sol, [Xk(k) for k in range(K)], builder, prepare, notes) if m else None
 
-    r = builder.distance_residuals(sol)
-    w = kernel_weight(o.odometer_kernel, o.odometer_kernel_threshold, r)
+    ow = _solution.odometer_weights(builder, sol, o.odometer_kernel, o.odometer_kernel_threshold)
+    r, w = ow.residuals, ow.weights.weight
     quality = assess_graph(graph, sol, builder, cov_p_n_m2=None if m is None else m.cov_p_n_m2,
                            cal_cov=None if m is None else m.cov_other[CAL_KEY], marginals_error=marginals_error,
                            solver_notes=notes, prepare=prepare or builder.prepare, odometer_weights=w,
                            odometer_residuals=r)
-    t_mid = 0.5 * (builder.t_kf_s[:-1] + builder.t_kf_s[1:])
-    rejected = int(np.sum(w < 0.5))
-    if rejected:
-        notes.append(f"{rejected} odometer increment(s) down-weighted below 0.5 (slip?)")
+    if ow.note:
+        notes.append(ow.note)
 
     dt_imu = float(np.median(np.diff(builder.run.imu.t_s)))
     step = max(1, int(round(o.output_interval_s / dt_imu)))
-    t_out, p_out, v_out, R_out, s_out = densify(builder, R_kf, p_kf, v_kf, ba, bg, sigma_kf, step)
+    t_out, p_out, v_out, R_out, s_out = densify(builder, st.R_nb, st.p_n_m, st.v_n_m_per_s,
+                                                st.accel_bias_b_m_per_s2, st.gyro_bias_b_rad_per_s, sigma_kf, step)
     notes.append("position sigma between keyframes interpolated linearly")
     return TrajectoryEstimate(
         method=method, frame=builder.frame, t_s=t_out, p_n_m=p_out, v_n_m_per_s=v_out, R_nb=R_out,
         sigma_p_n_m=s_out,
-        calibration=OdometerCalibration(float(cal[0]), float(cal[1]), float(cal[2]), *cal_sigma,
-                                        stated_scale_error=float(builder.calibration_prior[0]),
-                                        stated_scale_error_sigma=float(builder.calibration_prior_sigma[0])),
-        robust_weights=RobustWeights(t_mid, w),
+        calibration=_solution.odometer_calibration(builder, st.calibration, cal_sigma),
+        robust_weights=ow.weights,
         stationary_s=builder.stationary_s, runtime_s=time.perf_counter() - t_start, notes=tuple(notes),
         quality=quality, joint_position_cov=joint)

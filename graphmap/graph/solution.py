@@ -17,20 +17,14 @@ import gtsam
 import numpy as np
 
 from graphmap.graph.builder import CAL_KEY, OdometerStage, kernel_weight
+from graphmap.graph.initial import InitialGuess
 from graphmap.graph.pipefactors import keys_of
 from graphmap.results import OdometerCalibration, RobustWeights
 
 
-@dataclass(frozen=True)
-class KeyframeStates:
-    """Keyframe states of a solution: attitude, position, velocity, biases, and the calibration C."""
-
-    R_nb: np.ndarray  # (K, 3, 3)
-    p_n_m: np.ndarray  # (K, 3)
-    v_n_m_per_s: np.ndarray  # (K, 3)
-    accel_bias: np.ndarray  # (K, 3)
-    gyro_bias: np.ndarray  # (K, 3)
-    calibration: np.ndarray  # (3,) scale error, mount pitch, mount heading
+# keyframe states of a solution (attitude, position, velocity, biases, calibration C): the
+# record the initial guess is given in
+KeyframeStates = InitialGuess
 
 
 def keyframe_states(builder, sol: gtsam.Values, cal_key: int = CAL_KEY) -> KeyframeStates:
@@ -41,8 +35,8 @@ def keyframe_states(builder, sol: gtsam.Values, cal_key: int = CAL_KEY) -> Keyfr
         R_nb=np.array([sol.atPose3(Xk(k)).rotation().matrix() for k in range(K)]),
         p_n_m=np.array([sol.atPose3(Xk(k)).translation() for k in range(K)]),
         v_n_m_per_s=np.array([sol.atVector(Vk(k)) for k in range(K)]),
-        accel_bias=np.array([b.accelerometer() for b in biases]),
-        gyro_bias=np.array([b.gyroscope() for b in biases]),
+        accel_bias_b_m_per_s2=np.array([b.accelerometer() for b in biases]),
+        gyro_bias_b_rad_per_s=np.array([b.gyroscope() for b in biases]),
         calibration=sol.atVector(cal_key))
 
 

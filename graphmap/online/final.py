@@ -117,8 +117,8 @@ def final_estimate(sm) -> TrajectoryEstimate:
     if missing:
         notes.append(f"no {' or '.join(missing)} fix in the graph")
     step_out = max(1, int(round(go.output_interval_s / b.imu_dt_s)))
-    t_out, p_out, v_out, R_out, s_out = densify(b, st.R_nb, st.p_n_m, st.v_n_m_per_s, st.accel_bias, st.gyro_bias,
-                                                sigma_kf, step_out)
+    t_out, p_out, v_out, R_out, s_out = densify(b, st.R_nb, st.p_n_m, st.v_n_m_per_s, st.accel_bias_b_m_per_s2,
+                                                st.gyro_bias_b_rad_per_s, sigma_kf, step_out)
     sm.recorder.runtime_s += time.perf_counter() - t_start
     return TrajectoryEstimate(
         method=METHOD, frame=sm.frame, t_s=t_out, p_n_m=p_out, v_n_m_per_s=v_out, R_nb=R_out, sigma_p_n_m=s_out,

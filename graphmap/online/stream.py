@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from graphmap.alignment import occupation_time_s
 from graphmap.rundata import GnssFix, Run
 
 
@@ -54,11 +55,10 @@ def release_time(fix: GnssFix, stationary_s, t_first_s: float, t_last_s: float) 
     """When the stream hands out ``fix`` (None: never - a control point without a time)."""
     if fix.t_s is not None:
         return float(fix.t_s)
-    if fix.name == "entry":
-        return 0.5 * sum(stationary_s[0]) if stationary_s else t_first_s
-    if fix.name == "exit":
-        return 0.5 * sum(stationary_s[-1]) if len(stationary_s) > 1 else t_last_s
-    return None
+    if fix.name == "exit" and len(stationary_s) < 2:
+        return t_last_s  # no still window at the exit (the first one is the entry's)
+    t = occupation_time_s(fix.name, stationary_s)  # as fg-batch ties an untimed entry/exit
+    return t_first_s if t is None and fix.name == "entry" else t
 
 
 def events(run: Run, stationary_s) -> Iterator[Event]:
