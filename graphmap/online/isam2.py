@@ -85,11 +85,16 @@ class OnlineSmoother:
 
     ``config``: the run's RunConfig; ``frame``: its local ENU frame
     (``graphmap.alignment.run_frame``); ``stationary_s``: the still windows (the first
-    one ends before the pull: alignment; the last is where the exit fix belongs);
-    ``gnss_points``: name -> (p_n_m, sigma_enu_m) of the fixes as they will arrive, in
-    ``n`` - or pass ``frame`` and let ``add_gnss`` convert; ``alignment``: an
+    one ends before the pull: alignment; the last is where the exit fix belongs; the
+    GNSS fixes given to ``add_gnss`` are converted into ``frame``); ``alignment``: an
     ``Alignment`` to use instead of levelling the first still window with
-    ``OnlineOptions.initial_heading_deg``."""
+    ``OnlineOptions.initial_heading_deg``.
+
+    Owns the pieces (``buffers``, ``grid``, ``fixes``, ``session``, ``recorder``), the
+    current ``builder`` and ``alignment``, the attitude prior in the graph and the
+    options in force (the live ones until the heading snap, fg-batch's after); calls
+    them in the order of the stream; returns ``LiveEstimate`` s and, after the stream,
+    the ``TrajectoryEstimate`` of ``graphmap.online.final``."""
 
     def __init__(self, config: RunConfig, frame: LocalFrame, stationary_s, options: OnlineOptions | None = None,
                  graph_options: GraphOptions | None = None, alignment: Alignment | None = None):
