@@ -38,6 +38,20 @@ def replayed(run, tmp_path_factory):
     return est, lives, out
 
 
+@pytest.fixture(scope="module")
+def calibrated_run():
+    """Seed 1 with run.yaml stating the true k as a fresh calibration (sigma 0.2 %). With the
+    simulator's default, stale calibration (2 %, 1 sigma) and the weak 5 % prior, nothing
+    but the prior and the IMU's weak hold on the speed observes k before the exit fix, so
+    the live along-track error grows with the distance (seed 1, k exact but sigma 5 %:
+    0.87 m at the slip against 0.15 m with sigma 0.2 %)."""
+    cfg = dataclasses.replace(load_sim_config(CONFIG), return_pass=False)
+    cfg = dataclasses.replace(cfg, odometer=dataclasses.replace(cfg.odometer, scale_error_offset=0.0))
+    run = simulate(cfg, seed=1).forward
+    od = dataclasses.replace(run.config.odometer, scale_error_sigma=0.002)
+    return dataclasses.replace(run, config=dataclasses.replace(run.config, odometer=od))
+
+
 def _truth_at(run, frame, t):
     tt, p = truth_trajectory_enu(run, frame)
     return np.column_stack([np.interp(t, tt, p[:, i]) for i in range(3)])
@@ -60,18 +74,37 @@ def test_final_estimate_matches_batch_at_every_epoch_and_chainage(replayed, batc
     np.testing.assert_array_equal(est.robust_weights.weight < 0.5, batch.robust_weights.weight < 0.5)
 
 
-def test_slip_is_rejected_live_and_does_not_drag_the_estimate(run, replayed):
-    est, lives, _ = replayed
+def test_stale_calibration_is_not_taken_for_slip_live(run, replayed):
+    """run.yaml's k 4.2 % off the truth (seed 1): live, only the slip's increments are
+    down-weighted (Tukey does not lock in the calibration error as slip), and they are."""
+    _, lives, _ = replayed
+    in_slip = np.array([SLIP[0] < x.t_s <= SLIP[1] + 1.0 for x in lives])
+    weight = np.array([x.robust_weight for x in lives])
+    assert abs(run.sim_truth.odometer_scale_error - run.config.odometer.scale_error) > 0.03
+    assert np.all(weight[in_slip][:-1] < 0.5)
+    assert np.all(weight[~in_slip] > 0.5)
+
+
+def test_slip_is_rejected_live_and_does_not_drag_the_estimate(calibrated_run, tmp_path):
+    run = calibrated_run
+    lives = []
+    est = online.replay(run, tmp_path, progress=lives.append)
     by_t = {round(x.t_s, 3): x for x in lives}
     inside = [by_t[t] for t in np.arange(SLIP[0] + 1, SLIP[1] + 1)]  # increments ending in (96, 102]
     assert all(x.robust_weight < 0.5 for x in inside)
     after = [by_t[t] for t in np.arange(SLIP[1] + 2, SLIP[1] + 9)]
     assert all(x.robust_weight > 0.9 for x in after)
-    err = {t: np.linalg.norm(by_t[t].p_n_m - _truth_at(run, est.frame, [t])[0]) for t in by_t}
-    before = err[SLIP[0]]
-    # within the slip's own duration after its end the live error is back to where it was
-    later = max(err[t] for t in np.arange(SLIP[1], SLIP[1] + (SLIP[1] - SLIP[0]) + 1))
-    assert later < before + 0.15, f"{before:.3f} -> {later:.3f} m"
+    # a slip that dragged the estimate would leave it behind along the track (1.8 m were not
+    # counted); before the exit fix the live heading is known to degrees only, so the
+    # cross-track error grows with the distance travelled whatever the slip: test along-track
+    def along(t):
+        p0, p1 = _truth_at(run, est.frame, [t - 0.5, t + 0.5])
+        u = (p1 - p0) / np.linalg.norm(p1 - p0)
+        return float(u @ (by_t[t].p_n_m - _truth_at(run, est.frame, [t])[0]))
+    before = along(SLIP[0])
+    # within the slip's own duration after its end the live along-track error is back to where it was
+    later = max(abs(along(t) - before) for t in np.arange(SLIP[1], SLIP[1] + (SLIP[1] - SLIP[0]) + 1))
+    assert later < 0.15, f"along-track error {before:.3f} m, moved by up to {later:.3f} m"
 
 
 def test_exit_fix_snaps_the_live_estimate(run, replayed):
@@ -134,9 +167,15 @@ class _FailsOnce:
         return getattr(self.real, name)
 
 
-def test_indeterminate_cholesky_update_is_retried_on_qr(run, batch):
+def test_indeterminate_cholesky_update_is_retried_on_qr(run):
     """A Cholesky iSAM2 that fails mid-pull is rebuilt from its linearisation point on QR
-    and the stream goes on; the final estimate is still fg-batch's."""
+    and the stream goes on; the final estimate is still fg-batch's. run.yaml here states
+    its calibration's sigma (0.5 %): with the weak 5 % default, k is unobserved while the
+    probe stands still and Cholesky already fails at the first update (then the same
+    fallback runs there; the default factorisation is QR)."""
+    od = dataclasses.replace(run.config.odometer, scale_error_sigma=0.005)
+    run = dataclasses.replace(run, config=dataclasses.replace(run.config, odometer=od))
+    batch = graph.estimate(run)
     sm = online.smoother_for(run, OnlineOptions(factorization="CHOLESKY"))
     proxies = []
 
