@@ -69,7 +69,7 @@ imu:                            # the true sensor errors: Microstrain 3DM-GX3-45
   gyro_turn_on_bias_deg_per_h: 200          # sigma of the constant bias drawn per run
   accel_noise_m_per_s2_rthz: 0.0008
   accel_bias_instability_m_per_s2: 0.0004
-  accel_turn_on_bias_m_per_s2: 0.003        # sigma of the constant bias drawn per run: a datasheet-grade turn-on
+  accel_turn_on_bias_m_per_s2: 0.003        # sigma of the constant bias drawn per run (0.3 mg; datasheet-grade 3-5 mg: configs/curved_400m_field.yaml)
                                             # (the thesis config's 0.002 is a good unit)
   bias_correlation_time_s: 100
   gyro_scale_factor_ppm: 500                # sigma per axis

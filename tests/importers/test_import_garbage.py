@@ -14,6 +14,7 @@ from import_gnss_fixtures import ENTRY_POS, EXIT_NMEA
 from graphmap.errors import InputError
 from graphmap.importers import import_log, import_nmea, import_rtklib_pos
 from graphmap.importers.spec import load_import_spec
+from graphmap.outdir import MANIFEST
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -58,7 +59,8 @@ def _check_log_import(text: str, spec: Path) -> None:
             assert str(exc)  # renders "path:line: message"
             assert not out.exists()
         else:
-            assert sorted(p.name for p in out.iterdir()) == sorted(report.files)
+            # every file the report names, and graphmap's output manifest (graphmap.outdir)
+            assert sorted(p.name for p in out.iterdir()) == sorted(list(report.files) + [MANIFEST])
         assert sorted(p.name for p in d.iterdir()) == sorted(["log.txt"] + (["run"] if out.exists() else []))
 
 
