@@ -92,6 +92,8 @@ odometer:
   lever_arm_b_m: [0.25, 0.05, 0.03]         # IMU -> wheel contact, body FRD
   slips_s: [[250, 253], [700, 704], [1150, 1156]]  # the wheel slipped (count froze while moving), run clock:
                                             # 3 s, 4 s and 6 s, each while moving (clear of the stops and their ramps)
+  run_on_m: 0.0                             # the wheel runs on by this distance after each stop and at the exit (0: none)
+  run_on_s: 1.0                             # ... counted over this long while the probe is already still
 
 gnss:                           # RTK static occupations of the pipe ends
   lever_arm_b_m: [-0.272, 0.014, 0.043]     # IMU -> surveyed pipe-end point, body FRD

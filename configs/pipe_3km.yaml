@@ -184,6 +184,8 @@ odometer:
   mount_heading_sigma_deg: 1.0              # are off by up to ~1-2 deg (a bracket, a wheel on a worn axle)
   lever_arm_b_m: [0.25, 0.05, 0.03]         # IMU -> wheel contact, body FRD
   slips_s: [[600, 606]]                      # the wheel slipped (count froze while moving), A -> B pass
+  run_on_m: 0.0                             # the wheel runs on by this distance after each stop and at the exit (0: none)
+  run_on_s: 1.0                             # ... counted over this long while the probe is already still
 
 gnss:                           # RTK static occupations of the pipe ends
   lever_arm_b_m: [-0.272, 0.014, 0.043]     # IMU -> surveyed pipe-end point, body FRD
