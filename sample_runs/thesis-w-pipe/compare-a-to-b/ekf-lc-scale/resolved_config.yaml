@@ -19,7 +19,7 @@ estimators:
     nonholonomic_point: imu
     nonholonomic_kernel: huber
     nonholonomic_kernel_threshold: 3.0
-    scale_error_sigma: 0.005
+    scale_error_sigma: null
     mount_pitch_sigma_rad: 0.017453292519943295
     mount_heading_sigma_rad: 0.017453292519943295
     gravity_correction: true
@@ -100,6 +100,11 @@ estimators:
     accel_bias_sigma_m_per_s2: 0.0004
     gyro_bias_sigma_rad_per_s: 8.726646259971648e-05
     mount_sigma_rad: 0.017453292519943295
+    scale_error_sigma: null
+    scale_error_restart: true
+    odometer_quantisation_state: true
+    smoother: two-filter
+    interval_corrections: true
     bias_correlation_time_s: null
     nhc_noise_m_per_s: 0.02
     nhc_at_wheel: false
