@@ -37,6 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
+from graphmap.sim.faults import shift_fix
+
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT / "configs" / "thesis_w_pipe.yaml"
 CLEAN_CONFIGS = {"thesis_w_pipe": ROOT / "configs" / "thesis_w_pipe.yaml",
@@ -60,20 +62,6 @@ def _moving_index(run, rng, margin_s: float = 5.0) -> int:
         ok &= ~((t >= a - margin_s) & (t <= b + margin_s))
     idx = np.flatnonzero(ok)
     return int(rng.choice(idx)) if len(idx) else len(t) // 2
-
-
-def _shift_fix(run, name: str, d_enu_m):
-    from graphmap.alignment import run_frame
-
-    frame = run_frame(run)
-    fixes = []
-    for f in run.gnss:
-        if f.name == name:
-            p = np.asarray(frame.geodetic_to_enu(f.lat_deg, f.lon_deg, f.h_m), float).reshape(3) + d_enu_m
-            lat, lon, h = frame.enu_to_geodetic(p)
-            f = dataclasses.replace(f, lat_deg=float(lat), lon_deg=float(lon), h_m=float(h))
-        fixes.append(f)
-    return dataclasses.replace(run, gnss=tuple(fixes))
 
 
 def _imu(run, **kw):
@@ -103,16 +91,16 @@ def corrupt(run, fault: str, rng) -> tuple[object, str]:
         mag = float(np.exp(rng.uniform(np.log(0.2), np.log(20.0))))
         az = rng.uniform(0, 2 * np.pi)
         d = np.array([mag * np.sin(az), mag * np.cos(az), 0.0])
-        return _shift_fix(run, name, d), f"{name} fix moved {mag:.2f} m horizontally (azimuth {np.degrees(az):.0f} deg)"
+        return shift_fix(run, name, d), f"{name} fix moved {mag:.2f} m horizontally (azimuth {np.degrees(az):.0f} deg)"
     if fault == "fix_height":
         name = str(rng.choice(["entry", "exit"]))
         dh = float(rng.choice([-1, 1]) * rng.uniform(0.5, 3.0))
-        return _shift_fix(run, name, np.array([0.0, 0.0, dh])), f"{name} fix height {dh:+.2f} m"
+        return shift_fix(run, name, np.array([0.0, 0.0, dh])), f"{name} fix height {dh:+.2f} m"
     if fault == "other_site":
         name = str(rng.choice(["entry", "exit"]))
         mag = float(rng.uniform(1e3, 5e4))
         az = rng.uniform(0, 2 * np.pi)
-        return (_shift_fix(run, name, np.array([mag * np.sin(az), mag * np.cos(az), rng.uniform(-50, 50)])),
+        return (shift_fix(run, name, np.array([mag * np.sin(az), mag * np.cos(az), rng.uniform(-50, 50)])),
                 f"{name} fix from another site {mag / 1e3:.1f} km away")
     if fault == "wrong_mpp":
         f = float(rng.choice([rng.uniform(0.8, 0.95), rng.uniform(1.05, 1.25), 1000.0, 0.001, 2.54]))

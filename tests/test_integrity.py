@@ -16,6 +16,7 @@ from graphmap.alignment import run_frame
 from graphmap.evaluate import metrics
 from graphmap.results import Quality, SlipCheck
 from graphmap.sim import load_sim_config, simulate
+from graphmap.sim.faults import shift_fix
 
 REFERENCE = "graphmap/data/thesis_w_pipe.yaml"
 
@@ -38,18 +39,6 @@ def run(sim_config):
 @pytest.fixture(scope="module")
 def clean(run, options):
     return graph.estimate(run, options)
-
-
-def _shift_fix(run, name, d_enu_m):
-    frame = run_frame(run)
-    fixes = []
-    for f in run.gnss:
-        if f.name == name:
-            p = np.asarray(frame.geodetic_to_enu(f.lat_deg, f.lon_deg, f.h_m), float).reshape(3) + d_enu_m
-            lat, lon, h = frame.enu_to_geodetic(p)
-            f = dataclasses.replace(f, lat_deg=float(lat), lon_deg=float(lon), h_m=float(h))
-        fixes.append(f)
-    return dataclasses.replace(run, gnss=tuple(fixes))
 
 
 def _along_track(run) -> np.ndarray:
@@ -82,7 +71,7 @@ def test_clean_run_passes(run, clean):
 
 
 def test_exit_fix_moved_5_m_along_the_pipe_is_flagged(run, clean, verdict):
-    est, q = verdict(_shift_fix(run, "exit", 5.0 * _along_track(run)))
+    est, q = verdict(shift_fix(run, "exit", 5.0 * _along_track(run)))
     assert metrics(est, run).primary.max_horizontal_m > 1.0  # the result is wrong ...
     assert q.verdict in ("WARN", "FAIL")  # ... and says so
     text = " ".join(q.reasons)
@@ -91,7 +80,7 @@ def test_exit_fix_moved_5_m_along_the_pipe_is_flagged(run, clean, verdict):
 
 
 def test_exit_fix_moved_5_m_backwards_is_flagged(run, verdict):
-    est, q = verdict(_shift_fix(run, "exit", -5.0 * _along_track(run)))
+    est, q = verdict(shift_fix(run, "exit", -5.0 * _along_track(run)))
     assert q.verdict in ("WARN", "FAIL"), q.reasons
     assert any("scale" in r or "odometer" in r for r in q.reasons)
     assert any("fix" in r for r in q.reasons)
@@ -99,14 +88,14 @@ def test_exit_fix_moved_5_m_backwards_is_flagged(run, verdict):
 
 @pytest.mark.parametrize("name", ["entry", "exit"])
 def test_fix_height_off_2_m_is_flagged(run, name, verdict):
-    est, q = verdict(_shift_fix(run, name, np.array([0.0, 0.0, 2.0])))
+    est, q = verdict(shift_fix(run, name, np.array([0.0, 0.0, 2.0])))
     assert metrics(est, run).primary.max_height_m > 1.0
     assert q.verdict in ("WARN", "FAIL"), q.reasons
     assert any("mount pitch" in r or "GNSS fix" in r for r in q.reasons)
 
 
 def test_fix_from_another_site_fails(run, verdict):
-    _, q = verdict(_shift_fix(run, "exit", np.array([3000.0, 1000.0, 0.0])))
+    _, q = verdict(shift_fix(run, "exit", np.array([3000.0, 1000.0, 0.0])))
     assert q.verdict == "FAIL"
     assert any("scale" in r for r in q.reasons)
 

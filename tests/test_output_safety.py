@@ -353,7 +353,8 @@ def _processes() -> dict[int, tuple[int, int, str]]:
     return out
 
 
-@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(),
+                    reason="finds the leftover processes through /proc (Linux); CI and the forking figure workers are Linux")
 @pytest.mark.parametrize("phase", ["estimate", "write"])
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_a_stop_signal_leaves_no_temporary_directory_and_no_process(run_dir, tmp_path, phase, signum):

@@ -223,13 +223,11 @@ class GraphBuilder:
         end = exit_.keyframe if exit_ else K - 1
         p_end = exit_.p_n_m - R_kf[end] @ lever_g if exit_ else None
         mean_x = np.array([p.A.T[:, 0] / max(p.dt_s, 1e-9) for p in self.pre])
-        self.scale_error_sigma = o.scale_error_prior_sigma(cfg.odometer.scale_error_sigma)
-        # the prior on cal = [k, mount pitch, mount heading]: run.yaml's calibration (mean, sigma)
-        self.calibration_prior = np.array([cfg.odometer.scale_error, 0.0, 0.0])
-        self.calibration_prior_sigma = np.array([self.scale_error_sigma, o.mount_pitch_sigma_rad,
-                                                 o.mount_heading_sigma_rad])
+        # the prior on cal = [k, mount pitch, mount heading]: run.yaml's calibration
+        self.calibration_prior, self.calibration_prior_sigma = o.calibration_prior(
+            cfg.odometer.scale_error, cfg.odometer.scale_error_sigma)
         self.scale_error_start = initial_scale_error(R_kf, mean_x, self.distance_m, cfg.odometer.scale_error,
-                                                     self.scale_error_sigma, self.still_window >= 0,
+                                                     self.calibration_prior_sigma[0], self.still_window >= 0,
                                                      p_start, p_end, start, end)
         p, v = dead_reckoning(self.t_kf_s, R_kf, mean_x, self.distance_m, self.scale_error_start,
                               self.still_window >= 0, p_start, p_end, start, end)

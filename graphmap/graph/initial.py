@@ -43,6 +43,12 @@ def chain_attitudes(R_anchor: np.ndarray, anchor: int, dR: np.ndarray) -> np.nda
     return R
 
 
+def _steps_n(R_nb: np.ndarray, mean_x_b: np.ndarray, distance_m: np.ndarray, scale_error: float) -> np.ndarray:
+    """(K-1, 3) dead-reckoning steps in n: each interval's odometer distance, k removed,
+    laid along the interval's mean body x axis."""
+    return np.einsum("kij,kj->ki", R_nb[:-1], mean_x_b) * (np.asarray(distance_m, float) / (1.0 + scale_error))[:, None]
+
+
 MIN_CHORD_M = 10.0
 """initial_scale_error: entry and exit closer than this say too little about k."""
 MIN_STRAIGHTNESS = 0.7
@@ -74,8 +80,7 @@ def initial_scale_error(R_nb: np.ndarray, mean_x_b: np.ndarray, distance_m: np.n
     if gap.any() and ok.sum() >= 2:
         idx = np.arange(len(d))
         d[gap] = np.interp(idx[gap], idx[ok], d[ok])
-    steps = np.einsum("kij,kj->ki", R_nb[:-1], mean_x_b) * (d / (1.0 + stated_k))[:, None]
-    dr = steps[start:end].sum(axis=0)
+    dr = _steps_n(R_nb, mean_x_b, d, stated_k)[start:end].sum(axis=0)
     travelled = float(np.sum(np.abs(d[start:end]))) / (1.0 + stated_k)
     if chord < MIN_CHORD_M or float(np.linalg.norm(dr)) < MIN_STRAIGHTNESS * travelled:
         return float(stated_k)
@@ -92,8 +97,7 @@ def dead_reckoning(t_kf_s: np.ndarray, R_nb: np.ndarray, mean_x_b: np.ndarray, d
     of the interval's first keyframe; distance_m: (K-1,) odometer distance of each
     interval; keyframe ``start`` is put at ``p_start_n_m`` and, when given, the
     track is bent so keyframe ``end`` lands on ``p_end_n_m``."""
-    steps = np.einsum("kij,kj->ki", R_nb[:-1], mean_x_b) * (distance_m / (1.0 + scale_error))[:, None]
-    p = np.vstack([np.zeros(3), np.cumsum(steps, axis=0)])
+    p = np.vstack([np.zeros(3), np.cumsum(_steps_n(R_nb, mean_x_b, distance_m, scale_error), axis=0)])
     p += p_start_n_m - p[start]
     if p_end_n_m is not None and end > start:
         travelled = np.concatenate([[0.0], np.cumsum(np.abs(distance_m))])

@@ -8,6 +8,8 @@ import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import numpy as np
+
 from graphmap.yamlconf import options_from_mapping
 from graphmap.solvers.lm import LMSettings
 
@@ -248,6 +250,13 @@ class GraphOptions:
         if self.scale_error_sigma is not None:
             return float(self.scale_error_sigma)
         return float(stated_sigma) if stated_sigma is not None else DEFAULT_SCALE_ERROR_SIGMA
+
+    def calibration_prior(self, stated_k: float, stated_sigma: float | None) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and sigma of the prior on cal = [k, mount pitch, mount heading]: run.yaml's
+        calibration (``odometer.scale_error`` and its ``scale_error_sigma``), mounts about zero."""
+        return (np.array([float(stated_k), 0.0, 0.0]),
+                np.array([self.scale_error_prior_sigma(stated_sigma), self.mount_pitch_sigma_rad,
+                          self.mount_heading_sigma_rad]))
 
     def with_(self, **changes) -> "GraphOptions":
         return replace(self, **changes)

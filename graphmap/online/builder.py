@@ -112,10 +112,8 @@ class StreamingBuilder(GraphBuilder):
         self.nhc_sigma_m: list[float] = []
         self.gnss_priors: list[GnssPrior] = []
         self.initial = _Initial(np.array([config.odometer.scale_error, 0.0, 0.0]))
-        self.scale_error_sigma = o.scale_error_prior_sigma(config.odometer.scale_error_sigma)
-        self.calibration_prior = np.array([config.odometer.scale_error, 0.0, 0.0])
-        self.calibration_prior_sigma = np.array([self.scale_error_sigma, o.mount_pitch_sigma_rad,
-                                                 o.mount_heading_sigma_rad])
+        self.calibration_prior, self.calibration_prior_sigma = o.calibration_prior(
+            config.odometer.scale_error, config.odometer.scale_error_sigma)
         self.anchor = -1
         self.calibration_chain = False
         # id(chain factor) -> (that factor, kept alive so that its id stays its own; the batch's or None)
@@ -186,8 +184,7 @@ class StreamingBuilder(GraphBuilder):
             n_cal += 1
         if n_cal != 2:
             raise RuntimeError(f"keyframe {k}: {n_cal} factors on the calibration, expected 2 (GraphBuilder changed?)")
-        sig = CALIBRATION_LINK_SIGMA_SCALE * np.array([self.scale_error_sigma, o.mount_pitch_sigma_rad,
-                                                       o.mount_heading_sigma_rad])
+        sig = CALIBRATION_LINK_SIGMA_SCALE * self.calibration_prior_sigma
         link = gtsam.BetweenFactorVector(C(i), C(k), np.zeros(3), gtsam.noiseModel.Diagonal.Sigmas(sig))
         self._batch_version[id(link)] = (link, None)
         out.add(link)
