@@ -824,8 +824,43 @@ def load_run(directory: str | Path) -> Run:
 # =================================================================================
 # Writing
 # =================================================================================
+CSV_CHUNK_ROWS = 50_000  # rows formatted and written at a time (bounds the memory of the text)
+
+
+def _csv_cells(values: np.ndarray) -> list[str] | None:
+    """One column's cells as pandas ``to_csv`` writes them (the format of every run directory
+    written so far): float64 as the shortest repr that round-trips (Python's ``repr`` is
+    numpy's), NaN as an empty cell, integers in decimal. None for another dtype."""
+    if values.dtype == np.float64:
+        cells = list(map(float.__repr__, values.tolist()))
+        if np.isnan(values).any():
+            cells = ["" if c == "nan" else c for c in cells]
+        return cells
+    if values.dtype.kind in "iu":
+        return list(map(int.__repr__, values.tolist()))
+    return None
+
+
 def _write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
-    pd.DataFrame(columns).to_csv(path, index=False, lineterminator="\n")
+    """Write a numeric table, byte for byte as ``pd.DataFrame(columns).to_csv(path,
+    index=False, lineterminator="\\n")`` did, in linear time and bounded memory: each
+    column formatted with the C-level float repr, CHUNK rows at a time, no per-cell
+    Python call of pandas' csv writer (it took 2-3x longer)."""
+    names = list(columns)
+    arrays = [np.asarray(v) for v in columns.values()]
+    n = len(arrays[0]) if arrays else 0
+    simple = (len(names) >= 2 and all(a.ndim == 1 and len(a) == n for a in arrays)
+              and all(a.dtype == np.float64 or a.dtype.kind in "iu" for a in arrays)
+              and all(re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", c) for c in names))
+    if not simple:  # a table run directories never hold: pandas' own writer
+        pd.DataFrame(columns).to_csv(path, index=False, lineterminator="\n")
+        return
+    with open(path, "w", encoding="utf-8", newline="") as fh:
+        fh.write(",".join(names) + "\n")
+        for a in range(0, n, CSV_CHUNK_ROWS):
+            cells = [_csv_cells(x[a:a + CSV_CHUNK_ROWS]) for x in arrays]
+            fh.write("\n".join(map(",".join, zip(*cells))))
+            fh.write("\n")
 
 
 def _write_run_yaml(run: Run, d: Path) -> None:

@@ -864,3 +864,46 @@ def test_unit_conversions_are_written_as_their_decimal(run_dir):
     assert "gyro_noise_deg_per_s_rthz: 0.03\n" in text or "gyro_noise_deg_per_s_rthz: 0.03 " in text
     assert "gyro_bias_instability_deg_per_h: 18.0" in text
     assert io.load_run(run_dir).config.imu.gyro_noise_rad_per_s_rthz == make_config().imu.gyro_noise_rad_per_s_rthz
+
+
+# --- the CSV writer (issue 20: linear and fast, the bytes pandas wrote) ----------------------
+def _pandas_csv(columns) -> bytes:
+    import pandas as pd
+    return pd.DataFrame(columns).to_csv(index=False, lineterminator="\n").encode()
+
+
+@pytest.mark.parametrize("n", [0, 1, 3, io.CSV_CHUNK_ROWS, io.CSV_CHUNK_ROWS + 7])
+def test_csv_writer_writes_what_pandas_wrote(tmp_path, n):
+    rng = np.random.default_rng(n)
+    special = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, 5e-324, 1e16, 9999999999999998.0, 1e-4,
+                        0.00009999, 123.0, 1e22, 0.1, 1 / 3, -2.5e-300, 1.7976931348623157e308])
+    x = np.resize(np.concatenate([special, rng.normal(size=64) * 10.0 ** rng.integers(-12, 12, 64)]), n)
+    cols = {"t": np.arange(n) * 0.01, "x": x, "y": rng.normal(size=n) * 1e-7,
+            "count": rng.integers(-2**62, 2**62, n), "small": np.arange(n, dtype=np.int32)}
+    io._write_csv(tmp_path / "a.csv", cols)
+    assert (tmp_path / "a.csv").read_bytes() == _pandas_csv(cols)
+
+
+def test_csv_writer_falls_back_to_pandas_for_other_tables(tmp_path):
+    cols = {"x": np.array([1.0, np.nan]), }  # one column with an empty cell: csv quotes it
+    io._write_csv(tmp_path / "a.csv", cols)
+    assert (tmp_path / "a.csv").read_bytes() == _pandas_csv(cols)
+    cols = {"f": np.array([0.1, 0.2], np.float32), "b": np.array([True, False])}
+    io._write_csv(tmp_path / "b.csv", cols)
+    assert (tmp_path / "b.csv").read_bytes() == _pandas_csv(cols)
+
+
+def test_writing_is_linear_in_the_rows(tmp_path):
+    """Time per row of write_run's tables does not grow with their length (10x the rows
+    within 2x the time per row; measured on the same process, best of two)."""
+    def per_row(n):
+        rng = np.random.default_rng(1)
+        cols = {k: rng.normal(size=n) for k in io.TRUTH_TRAJECTORY_COLUMNS}
+        best = math.inf
+        for _ in range(2):
+            t0 = time.perf_counter()
+            io._write_csv(tmp_path / f"t{n}.csv", cols)
+            best = min(best, time.perf_counter() - t0)
+        return best / n
+    small, large = per_row(20_000), per_row(200_000)
+    assert large < 2.0 * small, (small, large)

@@ -5,6 +5,7 @@ seeded ``numpy.random.Generator``."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import accumulate
 
 import numpy as np
 
@@ -40,12 +41,10 @@ def gauss_markov(n: int, dt_s: float, sigma: float, tau_s: float, rng: np.random
     w = rng.normal(0.0, sigma * np.sqrt(1.0 - phi**2), (n, 3))
     w[0] = rng.normal(0.0, sigma, 3)
     out = np.empty((n, 3))
-    for j in range(3):  # a linear recursion, on Python floats (same IEEE arithmetic, ~50x faster)
-        acc, col = 0.0, []
-        for x in w[:, j].tolist():
-            acc = phi * acc + x
-            col.append(acc)
-        out[:, j] = col
+    phi_f = float(phi)  # a Python float: the same IEEE product as numpy's, without numpy's scalar overhead
+    for j in range(3):  # the linear recursion x_k = phi x_(k-1) + w_k, in order (exact, no scan)
+        out[:, j] = np.fromiter(accumulate(w[:, j].tolist(), lambda acc, x: phi_f * acc + x, initial=0.0),
+                                float, n + 1)[1:]
     return out
 
 

@@ -158,7 +158,10 @@ def _pass(c: _Common, pipe: PipeGeometry, t0_s: float, slips_s, name: str,
 
     n_odo = int(np.floor(t_local_end * cfg.odometer_rate_hz + 1e-9)) + 1
     t_odo_local = np.arange(n_odo) / cfg.odometer_rate_hz
-    odo_states = true_states(pipe, motion, t_odo_local, c.mount_pitch_rad, c.mount_heading_rad)
+    if np.array_equal(t_odo_local, t_imu_local):  # the same epochs: the same states (not computed twice)
+        odo_states = states
+    else:
+        odo_states = true_states(pipe, motion, t_odo_local, c.mount_pitch_rad, c.mount_heading_rad)
     speed = wheel_speed_o(odo_states, cfg.odometer.lever_arm_b_m, c.mount_pitch_rad, c.mount_heading_rad)
     counts = odometer_counts(t_odo_local, speed, cfg.odometer.metres_per_pulse, c.k_true,
                              0.0 if c.ideal else cfg.odometer.velocity_noise_m_per_s,
