@@ -27,6 +27,7 @@ import argparse
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -39,10 +40,26 @@ ROOT = Path(__file__).resolve().parents[1]
 TIME = "/usr/bin/time"
 
 
-def timed(cmd: list[str], log: Path) -> tuple[float, float, int]:
-    """(wall s, peak RSS GB, exit status) of ``cmd`` under /usr/bin/time -v."""
+TIMED_OUT = -9  # the exit status recorded for a step stopped at --timeout-s
+
+
+def timed(cmd: list[str], log: Path, timeout_s: float | None = None) -> tuple[float, float, int]:
+    """(wall s, peak RSS GB, exit status) of ``cmd`` under /usr/bin/time -v. A step still
+    running after ``timeout_s`` is stopped (SIGTERM to its own process group, then SIGKILL):
+    its wall time is then the timeout and its status TIMED_OUT; its log keeps its progress."""
+    t0 = time.perf_counter()
     with open(log, "w") as fh:
-        rc = subprocess.call([TIME, "-v"] + cmd, stdout=fh, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen([TIME, "-v"] + cmd, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+        try:
+            rc = proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGTERM)
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+            return time.perf_counter() - t0, float("nan"), TIMED_OUT
     text = log.read_text()
     m = re.search(r"Elapsed \(wall clock\) time \(h:mm:ss or m:ss\): ([\d:.]+)", text)
     parts = [float(x) for x in m.group(1).split(":")] if m else [float("nan")]
@@ -68,6 +85,18 @@ def load() -> str:
     return " ".join(f"{x:.1f}" for x in os.getloadavg())
 
 
+def last_progress(log: Path) -> str:
+    """The last line the step printed before /usr/bin/time's report (how far it got)."""
+    try:
+        lines = [x.strip() for x in log.read_text(errors="replace").splitlines()]
+    except OSError:
+        return ""
+    if any(x.startswith("Command being timed") for x in lines):
+        lines = lines[:next(i for i, x in enumerate(lines) if x.startswith("Command being timed"))]
+    lines = [x for x in lines if x and not x.startswith("Command terminated")]
+    return lines[-1][:200] if lines else ""
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lengths", type=int, nargs="+", default=[1, 3, 10])
@@ -77,53 +106,80 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "sample_runs" / "benchmarks")
     ap.add_argument("--work", type=Path, default=None, help="keep the runs here (default: a temporary directory)")
     ap.add_argument("--note", default="", help="what else was running on the machine")
+    ap.add_argument("--timeout-s", type=float, default=None,
+                    help="stop a step running longer than this; the table records how far it got")
     a = ap.parse_args(argv)
     work = a.work or Path(tempfile.mkdtemp(prefix="graphmap-scale-"))
     work.mkdir(parents=True, exist_ok=True)
     gm = [sys.executable, "-m", "graphmap.cli"]
-    rows = {}  # (length, what) -> list of (wall, rss, extra)
-    loads = {}
+    rows: dict = {}  # (length, what) -> list of (wall, rss, rc, extra)
+    loads: dict = {}
+    notes: list[str] = []  # steps stopped or failed: how far they got
+
+    def record(L, what, tag, w, r, rc, log, extra=None):
+        rows.setdefault((L, what), []).append((w, r, rc, extra))
+        if rc:
+            how = "stopped at the timeout" if rc == TIMED_OUT else f"exit status {rc}"
+            notes.append(f"{tag} {what}: {how} after {w:.0f} s; its last progress line: `{last_progress(log)}`")
+        write_table(a, rows, loads, notes)
+
     for L in a.lengths:
-        loads[L] = [load()]
+        loads[L] = [load(), ""]
         for seed in a.seeds:
             tag = f"{L}km-s{seed}"
             run = work / f"run-{tag}"
             if run.exists():
                 shutil.rmtree(run)
+            log = work / f"sim-{tag}.log"
             w, r, rc = timed(gm + ["-q", "simulate", str(ROOT / "configs" / f"pipe_{L}km.yaml"), "--out", str(run),
-                                   "--seed", str(seed)], work / f"sim-{tag}.log")
-            rows.setdefault((L, "simulate"), []).append((w, r, rc, None))
+                                   "--seed", str(seed)], log, a.timeout_s)
             print(f"{tag} simulate {w:.1f} s {r:.2f} GB rc {rc}", flush=True)
+            record(L, "simulate", tag, w, r, rc, log)
+            if rc:
+                continue
             for method in a.methods:
                 out = work / f"{method}-{tag}"
+                log = work / f"{method}-{tag}.log"
                 w, r, rc = timed(gm + ["run", str(run), "--out", str(out), "--method", method, "--overwrite",
-                                       "--figure-workers", "0"], work / f"{method}-{tag}.log")
-                rows.setdefault((L, method), []).append((w, r, rc, None))
+                                       "--figure-workers", "0"], log, a.timeout_s)
                 print(f"{tag} {method} {w:.1f} s {r:.2f} GB rc {rc}", flush=True)
+                record(L, method, tag, w, r, rc, log)
             if not a.no_online:
                 out = work / f"online-{tag}"
-                w, r, rc = timed(gm + ["online", str(run), "--out", str(out), "--overwrite"],
-                                 work / f"online-{tag}.log")
+                log = work / f"online-{tag}.log"
+                w, r, rc = timed(gm + ["online", str(run), "--out", str(out), "--overwrite",
+                                       "--figure-workers", "0"], log, a.timeout_s)
                 try:
                     dur, p95a, p95b = online_stats(out)
-                except (OSError, KeyError, ValueError):
+                except (OSError, KeyError, ValueError, IndexError):
                     dur, p95a, p95b = float("nan"), float("nan"), float("nan")
-                rows.setdefault((L, "online"), []).append((w, r, rc, (dur / w, p95a, p95b)))
                 print(f"{tag} online {w:.1f} s {r:.2f} GB rc {rc} x{dur / w:.1f} real time, p95 {p95a:.0f} -> "
                       f"{p95b:.0f} ms", flush=True)
-        loads[L].append(load())
+                record(L, "online", tag, w, r, rc, log, (dur / w, p95a, p95b))
+        loads[L][1] = load()
+        write_table(a, rows, loads, notes)
+    print((a.out / "scale.md").read_text())
+    print(f"runs and logs in {work}")
+    return 0
 
+
+def write_table(a, rows: dict, loads: dict, notes: list[str]) -> None:
+    """sample_runs/benchmarks/scale.md from what has been measured so far (rewritten after
+    every step, so a stopped benchmark leaves its partial table)."""
     whats = ["simulate"] + list(a.methods) + ([] if a.no_online else ["online"])
     lines = ["# Cost against pipe length (issue 20)", "",
              f"`python scripts/benchmark_scale.py --lengths {' '.join(map(str, a.lengths))} --seeds "
-             f"{' '.join(map(str, a.seeds))}` ({time.strftime('%Y-%m-%d')}); configs/pipe_<L>km.yaml (the 1 km "
+             f"{' '.join(map(str, a.seeds))} --methods {' '.join(a.methods)}"
+             + (" --no-online" if a.no_online else "")
+             + (f" --timeout-s {a.timeout_s:g}" if a.timeout_s else "")
+             + f"` ({time.strftime('%Y-%m-%d')}); configs/pipe_<L>km.yaml (the 1 km "
              "piece list repeated), each step a separate process under `/usr/bin/time -v`, one at a time; "
-             "`graphmap run` end to end with the figures drawn in-process (`--figure-workers 0`). Medians over "
-             f"{len(a.seeds)} seed(s).", ""]
+             "`graphmap run` and `graphmap online` end to end with the figures drawn in-process "
+             f"(`--figure-workers 0`). Medians over {len(a.seeds)} seed(s).", ""]
     if a.note:
         lines += [f"Machine: 2 cores, shared. {a.note}", ""]
     lines += ["Load average (1, 5, 15 min) before / after each length: "
-              + "; ".join(f"{L} km: {b} / {e}" for L, (b, e) in loads.items()), ""]
+              + "; ".join(f"{L} km: {b} / {e or '-'}" for L, (b, e) in loads.items()), ""]
     head = "| step | " + " | ".join(f"{L} km" for L in a.lengths) + " | per km at " \
         f"{a.lengths[-1]} km / at {a.lengths[0]} km (time, memory) |"
     lines += [head, "|" + "---|" * (len(a.lengths) + 2)]
@@ -137,6 +193,10 @@ def main(argv=None) -> int:
                 continue
             w = float(np.median([x[0] for x in v]))
             r = float(np.median([x[1] for x in v]))
+            if any(x[2] == TIMED_OUT for x in v):
+                cells.append(f"> {w:.0f} s (stopped)")
+                per.append((np.nan, np.nan))
+                continue
             bad = any(x[2] for x in v)
             cell = f"{w:.0f} s, {r:.2f} GB" + (" (exit != 0)" if bad else "")
             if what == "online":
@@ -149,11 +209,10 @@ def main(argv=None) -> int:
         lines.append(f"| {what} | " + " | ".join(cells) + f" | {ratio} |")
     lines += ["", "Memory per km includes the interpreter and libraries (~0.15 GB), so the ratio at the "
               "short end is pessimistic for small runs and optimistic for none.", ""]
+    if notes:
+        lines += ["Steps that did not finish:", ""] + [f"- {n}" for n in notes] + [""]
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / "scale.md").write_text("\n".join(lines))
-    print("\n".join(lines))
-    print(f"runs and logs in {work}")
-    return 0
 
 
 if __name__ == "__main__":
