@@ -156,6 +156,19 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--overwrite", action="store_true", help=overwrite)
     s.add_argument("--realtime", action="store_true", help="replay at the speed of the survey "
                    "(default: as fast as possible)")
+    s.add_argument("--speed", type=_positive_float, default=1.0, metavar="X",
+                   help="with --realtime: replay at X times the speed of the survey (default 1)")
+    s.add_argument("--follow", action="store_true", help="follow RUN_DIR while the probe's logger writes it "
+                   "(tail -f) until the logger creates RUN_DIR/END, Ctrl-C or --idle-timeout; then write the "
+                   "outputs (see README, Live view)")
+    s.add_argument("--idle-timeout", type=_positive_float, default=None, metavar="S",
+                   help="with --follow: end the pass when no file has grown for S seconds (default: wait)")
+    s.add_argument("--serve", nargs="?", const="", default=None, metavar="HOST:PORT",
+                   help="serve the live view, a web page, at HOST:PORT (default 127.0.0.1:8765; "
+                   "0.0.0.0:PORT to reach it from other machines)")
+    s.add_argument("--linger", type=_positive_float, default=None, metavar="S",
+                   help="with --serve: keep serving the final estimate S seconds after the pass "
+                   "(Ctrl-C ends it sooner)")
     s.add_argument("--config", help="estimator options YAML (sections fg, online)")
     _figure_workers_option(s)
 
@@ -238,14 +251,7 @@ def _dispatch(args) -> int:
         _progress(f"{est.method}: estimated in {est.runtime_s:.2f} s; results in {args.out}")
         return EXIT_QUALITY_FAIL if _quality(est) else EXIT_OK
     elif args.command == "online":
-        from graphmap.online import format_progress
-
-        est = pipeline.online_replay(args.run_dir, args.out, args.config, args.realtime,
-                                     progress=None if args.quiet else lambda live: _progress(format_progress(live)),
-                                     figure_workers=args.figure_workers,
-                                     guard=_guard(args, "online", [args.run_dir, args.config]))
-        _progress(f"{est.method}: final estimate after {est.runtime_s:.2f} s; results in {args.out}")
-        return EXIT_QUALITY_FAIL if _quality(est) else EXIT_OK
+        return _online(args)
     elif args.command == "compare":
         comp = pipeline.compare(args.run_dir, args.out, config_path=args.config, progress=_progress,
                                 figure_workers=args.figure_workers,
@@ -283,8 +289,110 @@ class _usage_error(Exception):
     """A bad argument found while running (exit 2)."""
 
 
+def _online(args) -> int:
+    """graphmap online: replay (default) or --follow, with the live view if --serve."""
+    import threading
+    import time
+
+    from graphmap import pipeline
+    from graphmap.online import format_progress
+
+    printer = None if args.quiet else (lambda live: _progress(format_progress(live)))
+    feed = server = None
+    if args.serve is not None:
+        from graphmap.live.feed import LiveFeed
+        from graphmap.live.server import LiveServer, parse_address
+
+        try:
+            host, port = parse_address(args.serve)
+        except ValueError as exc:
+            raise _usage_error(str(exc)) from None
+        feed = LiveFeed(os.path.basename(os.path.normpath(args.run_dir)), "follow" if args.follow else "replay")
+        server = LiveServer(feed, host, port)
+        try:
+            url = server.start()
+        except OSError as exc:
+            raise _usage_error(f"--serve {host}:{port}: cannot listen there: {exc.strerror or exc}") from None
+        _progress(f"live view: {url}")
+    guard = _guard(args, "online", [args.run_dir, args.config])
+    try:
+        if args.follow:
+            from graphmap.online.follow import FollowOptions
+
+            stop = threading.Event()
+
+            def on_sigint(signum, frame):
+                if stop.is_set():  # the second Ctrl-C: stop at once, write nothing
+                    _on_stop_signal(signum, frame)
+                stop.set()
+                _progress("Ctrl-C: the pass ends here; writing the outputs (Ctrl-C again to abort)")
+
+            previous = None
+            try:
+                previous = signal.signal(signal.SIGINT, on_sigint)
+            except ValueError:  # not the main thread (a library caller's): no handler
+                pass
+            try:
+                if feed is not None:
+                    feed.message(f"following {args.run_dir}")
+                res = pipeline.online_follow(
+                    args.run_dir, args.out, args.config, FollowOptions(idle_timeout_s=args.idle_timeout),
+                    progress=printer, stop=stop, figure_workers=args.figure_workers, guard=guard,
+                    on_update=None if feed is None else (lambda u: feed.publish(u.live, u.latency_s,
+                                                                                u.fixes_received)))
+            finally:
+                if previous is not None:
+                    signal.signal(signal.SIGINT, previous)
+            est, ended_by = res.estimate, res.ended_by
+            _progress(f"followed {args.run_dir} to its end ({ended_by})")
+        else:
+            def progress(live):
+                if printer is not None:
+                    printer(live)
+                if feed is not None:
+                    feed.publish(live)
+
+            est = pipeline.online_replay(args.run_dir, args.out, args.config, args.realtime, progress=progress,
+                                         figure_workers=args.figure_workers, guard=guard, speed=args.speed)
+            ended_by = "end of the run"
+        _progress(f"{est.method}: final estimate after {est.runtime_s:.2f} s; results in {args.out}")
+        failed = _quality(est)
+        if feed is not None:
+            feed.finish(est, str(args.out), ended_by)
+            feed.message(f"results in {args.out}")
+            if args.linger:
+                _progress(f"live view: serving the final estimate for {args.linger:g} s (Ctrl-C to stop)")
+                try:
+                    time.sleep(args.linger)
+                except (Interrupted, KeyboardInterrupt):
+                    pass
+        return EXIT_QUALITY_FAIL if failed else EXIT_OK
+    finally:
+        if server is not None:
+            server.stop()
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be positive")
+    return v
+
+
 def _check_args(parser: argparse.ArgumentParser, args) -> None:
     """Argument combinations argparse cannot check (one line and exit 2, as argparse's own)."""
+    if args.command == "online":
+        if args.follow and args.realtime:
+            parser.error("online: --follow reads the run as the logger writes it; --realtime is for a replay")
+        if args.speed != 1.0 and not args.realtime:
+            parser.error("online: --speed X paces a --realtime replay")
+        if args.idle_timeout is not None and not args.follow:
+            parser.error("online: --idle-timeout is for --follow")
+        if args.linger is not None and args.serve is None:
+            parser.error("online: --linger keeps the --serve page up")
     if args.command == "batch" and args.workers is not None and args.scheduler:
         parser.error("batch: --workers is the size of the local cluster; with --scheduler the cluster's "
                      "workers are used")

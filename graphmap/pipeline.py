@@ -182,22 +182,54 @@ def compare(run_dir: str | Path, out_dir: str | Path, methods: tuple[str, ...] =
 
 def online_replay(run_dir: str | Path, out_dir: str | Path, config_path: str | Path | None = None,
                   realtime: bool = False, progress=None, figure_workers: int = DEFAULT_WORKERS, *,
-                  guard: OutputGuard | None = None) -> TrajectoryEstimate:
+                  guard: OutputGuard | None = None, speed: float = 1.0) -> TrajectoryEstimate:
     """graphmap online: replay the run as a live stream through iSAM2; OUT_DIR gets
     online.csv (every incremental estimate and its latency) beside the final
-    estimate's deliverables. ``progress(live)`` is called after every update."""
+    estimate's deliverables. ``progress(live)`` is called after every update.
+    ``realtime``: at ``speed`` times the speed of the recording."""
     from graphmap import online
 
     if guard is not None:
         guard.check(out_dir)
     config = load_estimator_config(config_path)
     run = load_run(run_dir)
-    res = online.live_replay(run, config.online, config.fg, realtime=realtime, progress=progress)
-    with FigureWorkers(figure_workers) as workers, output_directory(out_dir, "online", guard) as tmp:
-        write_method_outputs(tmp, run, res.estimate, _resolved(run, res.estimate.method, config),
-                             figure_workers=workers)
-        atomic_write_text(tmp / online.ONLINE_CSV, res.csv_text)
+    if realtime and speed != 1.0:
+        from graphmap.online.follow import replay_at_speed
+
+        res = replay_at_speed(run, config.online, config.fg, speed, progress)
+    else:
+        res = online.live_replay(run, config.online, config.fg, realtime=realtime, progress=progress)
+    _write_online_outputs(out_dir, run, res.estimate, res.csv_text, config, figure_workers, guard)
     return res.estimate
+
+
+def _write_online_outputs(out_dir, run: Run, estimate: TrajectoryEstimate, csv_text: str, config: EstimatorConfig,
+                          figure_workers: int, guard: OutputGuard | None) -> None:
+    """A `graphmap online` output directory: the deliverables and online.csv, atomically."""
+    from graphmap import online
+
+    with FigureWorkers(figure_workers) as workers, output_directory(out_dir, "online", guard) as tmp:
+        write_method_outputs(tmp, run, estimate, _resolved(run, estimate.method, config), figure_workers=workers)
+        atomic_write_text(tmp / online.ONLINE_CSV, csv_text)
+
+
+def online_follow(run_dir: str | Path, out_dir: str | Path, config_path: str | Path | None = None,
+                  follow_options=None, progress=None, on_update=None, stop=None,
+                  figure_workers: int = DEFAULT_WORKERS, *, guard: OutputGuard | None = None):
+    """graphmap online --follow: follow RUN_DIR while the logger writes it
+    (``graphmap.online.follow``) until its end marker, ``stop`` (a threading.Event; the
+    command line sets it on Ctrl-C) or the idle timeout; then OUT_DIR as ``online_replay``
+    writes it, from the data followed. ``progress(live)`` and ``on_update(FollowUpdate)``
+    after every update. Returns the ``FollowResult``."""
+    from graphmap.online.follow import RunFollower, live_follow
+
+    if guard is not None:
+        guard.check(out_dir)
+    config = load_estimator_config(config_path)
+    follower = RunFollower(run_dir, follow_options, stop=stop)
+    res = live_follow(follower, config.online, config.fg, progress=progress, on_update=on_update)
+    _write_online_outputs(out_dir, res.run, res.estimate, res.csv_text, config, figure_workers, guard)
+    return res
 
 
 def simulate_to_dir(config_path: str | Path, out_dir: str | Path, seed: int = 0, ideal: bool = False,

@@ -38,6 +38,9 @@ cannot; ``live_follow`` uses ``heading = "given"`` (``initial_heading_deg`` with
 ``heading_sigma_deg``) until the exit fix fixes the plan. Measured on the reference pipe:
 final estimates 0.01 mm apart.
 
+``replay_at_speed`` is the replay of a finished run at N times its own speed (``graphmap
+online --realtime --speed N``), for demonstrating the live view.
+
 ``RunFollower.read_wall_s(t_s)`` is the wall time (``time.time``) at which the row of
 time ``t_s`` was read: the live view's latency is measured from it.
 """
@@ -71,7 +74,8 @@ from graphmap.online.stream import Event, GnssEvent, ImuEvent, OdometerEvent, re
 from graphmap.results import TrajectoryEstimate
 from graphmap.rundata import GnssFix, ImuData, OdometerData, Run
 
-__all__ = ["END_MARKER", "DEFAULT_POLL_S", "FollowOptions", "FollowResult", "RunFollower", "live_follow"]
+__all__ = ["END_MARKER", "DEFAULT_POLL_S", "FollowOptions", "FollowResult", "FollowUpdate", "RunFollower", "live_follow",
+           "replay_at_speed"]
 
 log = logging.getLogger(__name__)
 
@@ -506,11 +510,22 @@ def _frame(follower: RunFollower) -> LocalFrame | None:
     return None if entry is None else LocalFrame(entry.lat_deg, entry.lon_deg, entry.h_m)
 
 
+@dataclass(frozen=True)
+class FollowUpdate:
+    """A live estimate of a followed pass, with what the live view shows beside it."""
+
+    live: LiveEstimate
+    latency_s: float | None  # wall time from reading the keyframe's IMU row to this estimate
+    fixes_received: tuple[str, ...]  # names of the fixes read so far (in the graph or not yet)
+
+
 def live_follow(follower: RunFollower, options: OnlineOptions | None = None,
                 graph_options: GraphOptions | None = None,
-                progress: Callable[[LiveEstimate], None] | None = None) -> FollowResult:
+                progress: Callable[[LiveEstimate], None] | None = None,
+                on_update: Callable[[FollowUpdate], None] | None = None) -> FollowResult:
     """Drive an OnlineSmoother with the followed stream until it ends; then the final
-    estimate with its verdict, as ``graphmap.online.live_replay`` returns it (writes nothing)."""
+    estimate with its verdict, as ``graphmap.online.live_replay`` returns it (writes
+    nothing). ``progress(live)`` and ``on_update(FollowUpdate)`` after every update."""
     from graphmap.online import _with_quality, _with_runtime, online_csv
 
     options = options or OnlineOptions()
@@ -534,8 +549,15 @@ def live_follow(follower: RunFollower, options: OnlineOptions | None = None,
             live = sm.add_odometer(ev.t_s, ev.count)
         else:
             live = sm.add_gnss(ev.fix, ev.t_s)
-        if live is not None and progress is not None:
+        if live is not None:
+            report(live)
+
+    def report(live: LiveEstimate) -> None:
+        if progress is not None:
             progress(live)
+        if on_update is not None:
+            read = follower.read_wall_s(live.t_s)
+            on_update(FollowUpdate(live, None if read is None else time.time() - read, follower.fixes_received()))
 
     for ev in follower.events(windows):
         if sm is None:
@@ -553,9 +575,38 @@ def live_follow(follower: RunFollower, options: OnlineOptions | None = None,
                          "(run.yaml has no site to place the frame)")
     n_before = len(sm.history)
     sm.finish()
-    if progress is not None and len(sm.history) > n_before:
-        progress(sm.history[-1])
+    if len(sm.history) > n_before:
+        report(sm.history[-1])
     run = follower.run()
     est = _with_quality(sm, sm.final_estimate())
     est = _with_runtime(est, time.perf_counter() - t0)
     return FollowResult(est, sm.history, online_csv(sm.history), run, follower.ended_by or ENDED_BY_STOP)
+
+
+def replay_at_speed(run: Run, options: OnlineOptions | None = None, graph_options: GraphOptions | None = None,
+                    speed: float = 1.0, progress: Callable[[LiveEstimate], None] | None = None):
+    """``graphmap.online.live_replay`` paced at ``speed`` times the recording's own speed
+    (``--realtime --speed X``: a demonstration of the live view on a finished run);
+    returns its ``OnlineResult``."""
+    from graphmap.online import OnlineResult, _with_quality, _with_runtime, online_csv, smoother_for
+    from graphmap.online.stream import events, paced
+
+    if not speed > 0:
+        raise ValueError("speed must be positive")
+    t0 = time.perf_counter()
+    sm = smoother_for(run, options, graph_options)
+    for ev in paced(events(run, sm.stationary_s), True, speed):
+        if isinstance(ev, ImuEvent):
+            live = sm.add_imu(ev.t_s, ev.omega_b_rad_per_s, ev.f_b_m_per_s2)
+        elif isinstance(ev, OdometerEvent):
+            live = sm.add_odometer(ev.t_s, ev.count)
+        else:
+            live = sm.add_gnss(ev.fix, ev.t_s)
+        if live is not None and progress is not None:
+            progress(live)
+    n_before = len(sm.history)
+    sm.finish()
+    if progress is not None and len(sm.history) > n_before:
+        progress(sm.history[-1])
+    est = _with_runtime(_with_quality(sm, sm.final_estimate()), time.perf_counter() - t0)
+    return OnlineResult(est, sm.history, online_csv(sm.history))
