@@ -60,13 +60,29 @@ def timed(cmd: list[str], log: Path, timeout_s: float | None = None) -> tuple[fl
                 os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait()
             return time.perf_counter() - t0, float("nan"), TIMED_OUT
-    text = log.read_text()
+    return timed_report(log.read_text())[:2] + (rc,)
+
+
+def timed_report(text: str) -> tuple[float, float, int]:
+    """(wall s, peak RSS GB, 0) parsed from a /usr/bin/time -v report."""
     m = re.search(r"Elapsed \(wall clock\) time \(h:mm:ss or m:ss\): ([\d:.]+)", text)
     parts = [float(x) for x in m.group(1).split(":")] if m else [float("nan")]
     wall = sum(p * 60 ** i for i, p in enumerate(reversed(parts)))
     m = re.search(r"Maximum resident set size \(kbytes\): (\d+)", text)
     rss = int(m.group(1)) / 1e6 if m else float("nan")
-    return wall, rss, rc
+    return wall, rss, 0
+
+
+def cpu_seconds(log: Path) -> float:
+    """User + system CPU seconds of a step from its /usr/bin/time -v report (NaN if none):
+    on the shared 2 cores a step's wall time depends on the others' load, its CPU time much less."""
+    try:
+        text = log.read_text(errors="replace")
+    except OSError:
+        return float("nan")
+    u = re.search(r"User time \(seconds\): ([\d.]+)", text)
+    s = re.search(r"System time \(seconds\): ([\d.]+)", text)
+    return float(u.group(1)) + float(s.group(1)) if u and s else float("nan")
 
 
 def online_stats(out: Path) -> tuple[float, float, float]:
@@ -108,7 +124,11 @@ def main(argv=None) -> int:
     ap.add_argument("--note", default="", help="what else was running on the machine")
     ap.add_argument("--timeout-s", type=float, default=None,
                     help="stop a step running longer than this; the table records how far it got")
+    ap.add_argument("--from-logs", action="store_true",
+                    help="measure nothing: rebuild the table from the logs a run left in --work")
     a = ap.parse_args(argv)
+    if a.from_logs:
+        return table_from_logs(a)
     work = a.work or Path(tempfile.mkdtemp(prefix="graphmap-scale-"))
     work.mkdir(parents=True, exist_ok=True)
     gm = [sys.executable, "-m", "graphmap.cli"]
@@ -117,7 +137,7 @@ def main(argv=None) -> int:
     notes: list[str] = []  # steps stopped or failed: how far they got
 
     def record(L, what, tag, w, r, rc, log, extra=None):
-        rows.setdefault((L, what), []).append((w, r, rc, extra))
+        rows.setdefault((L, what), []).append((w, r, rc, extra, cpu_seconds(log)))
         if rc:
             how = "stopped at the timeout" if rc == TIMED_OUT else f"exit status {rc}"
             notes.append(f"{tag} {what}: {how} after {w:.0f} s; its last progress line: `{last_progress(log)}`")
@@ -163,6 +183,48 @@ def main(argv=None) -> int:
     return 0
 
 
+def table_from_logs(a) -> int:
+    """The table of an earlier run, from the /usr/bin/time reports its steps left in --work
+    (load averages are not in the logs: state them with --note)."""
+    if a.work is None or not a.work.is_dir():
+        print("--from-logs needs the --work directory of an earlier run", file=sys.stderr)
+        return 2
+    rows: dict = {}
+    notes: list[str] = []
+    for L in a.lengths:
+        for seed in a.seeds:
+            tag = f"{L}km-s{seed}"
+            steps = [("simulate", f"sim-{tag}.log")] + [(m, f"{m}-{tag}.log") for m in a.methods]
+            steps += [] if a.no_online else [("online", f"online-{tag}.log")]
+            for what, name in steps:
+                log = a.work / name
+                if not log.exists():
+                    continue
+                text = log.read_text(errors="replace")
+                if "Command being timed" not in text:
+                    notes.append(f"{tag} {what}: stopped (no /usr/bin/time report); its last progress line: "
+                                 f"`{last_progress(log)}`")
+                    rows.setdefault((L, what), []).append((float("nan"), float("nan"), TIMED_OUT, None,
+                                                           float("nan")))
+                    continue
+                wall, rss, _ = timed_report(text)
+                m = re.search(r"Exit status: (\d+)", text)
+                rc = int(m.group(1)) if m else 0
+                extra = None
+                if what == "online":
+                    try:
+                        dur, p95a, p95b = online_stats(a.work / f"online-{tag}")
+                        extra = (dur / wall, p95a, p95b)
+                    except (OSError, KeyError, ValueError, IndexError):
+                        extra = (float("nan"),) * 3
+                if rc:
+                    notes.append(f"{tag} {what}: exit status {rc}; its last progress line: `{last_progress(log)}`")
+                rows.setdefault((L, what), []).append((wall, rss, rc, extra, cpu_seconds(log)))
+    write_table(a, rows, {}, notes)
+    print((a.out / "scale.md").read_text())
+    return 0
+
+
 def write_table(a, rows: dict, loads: dict, notes: list[str]) -> None:
     """sample_runs/benchmarks/scale.md from what has been measured so far (rewritten after
     every step, so a stopped benchmark leaves its partial table)."""
@@ -178,10 +240,11 @@ def write_table(a, rows: dict, loads: dict, notes: list[str]) -> None:
              f"(`--figure-workers 0`). Medians over {len(a.seeds)} seed(s).", ""]
     if a.note:
         lines += [f"Machine: 2 cores, shared. {a.note}", ""]
-    lines += ["Load average (1, 5, 15 min) before / after each length: "
-              + "; ".join(f"{L} km: {b} / {e or '-'}" for L, (b, e) in loads.items()), ""]
-    head = "| step | " + " | ".join(f"{L} km" for L in a.lengths) + " | per km at " \
-        f"{a.lengths[-1]} km / at {a.lengths[0]} km (time, memory) |"
+    if loads:
+        lines += ["Load average (1, 5, 15 min) before / after each length: "
+                  + "; ".join(f"{L} km: {b} / {e or '-'}" for L, (b, e) in loads.items()), ""]
+    head = "| step: wall (CPU), peak RSS | " + " | ".join(f"{L} km" for L in a.lengths) + " | per km at " \
+        f"{a.lengths[-1]} km / at {a.lengths[0]} km (wall (CPU), memory) |"
     lines += [head, "|" + "---|" * (len(a.lengths) + 2)]
     for what in whats:
         cells, per = [], []
@@ -189,23 +252,25 @@ def write_table(a, rows: dict, loads: dict, notes: list[str]) -> None:
             v = rows.get((L, what), [])
             if not v:
                 cells.append("-")
-                per.append((np.nan, np.nan))
+                per.append((np.nan, np.nan, np.nan))
                 continue
             w = float(np.median([x[0] for x in v]))
             r = float(np.median([x[1] for x in v]))
             if any(x[2] == TIMED_OUT for x in v):
                 cells.append(f"> {w:.0f} s (stopped)")
-                per.append((np.nan, np.nan))
+                per.append((np.nan, np.nan, np.nan))
                 continue
             bad = any(x[2] for x in v)
-            cell = f"{w:.0f} s, {r:.2f} GB" + (" (exit != 0)" if bad else "")
+            cpu = float(np.median([x[4] for x in v]))
+            cell = f"{w:.0f} s ({cpu:.0f} s CPU), {r:.2f} GB" + (" (exit != 0)" if bad else "")
             if what == "online":
                 ex = [x[3] for x in v]
                 cell += (f"; {np.median([e[0] for e in ex]):.0f}x real time, p95 update "
                          f"{np.median([e[1] for e in ex]):.0f} -> {np.median([e[2] for e in ex]):.0f} ms")
             cells.append(cell)
-            per.append((w / L, r / L))
-        ratio = f"{per[-1][0] / per[0][0]:.2f}x, {per[-1][1] / per[0][1]:.2f}x" if len(per) > 1 else "-"
+            per.append((w / L, r / L, cpu / L))
+        ratio = (f"{per[-1][0] / per[0][0]:.2f}x ({per[-1][2] / per[0][2]:.2f}x CPU), {per[-1][1] / per[0][1]:.2f}x"
+                 if len(per) > 1 and len(per[0]) > 2 and len(per[-1]) > 2 else "-")
         lines.append(f"| {what} | " + " | ".join(cells) + f" | {ratio} |")
     lines += ["", "Memory per km includes the interpreter and libraries (~0.15 GB), so the ratio at the "
               "short end is pessimistic for small runs and optimistic for none.", ""]
