@@ -346,13 +346,20 @@ def _nearest_on_segments(p: np.ndarray, a: np.ndarray, ab: np.ndarray, ab2: np.n
     return q[rows, k], d2[rows, k]
 
 
-def nearest_on_polyline(points: np.ndarray, line: np.ndarray, block: int = 64) -> np.ndarray:
+def nearest_on_polyline(points: np.ndarray, line: np.ndarray, block: int = 64, chunk: int = 256) -> np.ndarray:
     """For each point (K, 3), the nearest point (K, 3) on the polyline ``line`` (M, 3).
 
     Exact, without testing every point against every segment (1e4 x 1e4 on a 1 km pipe
     took 45 s): the segments are grouped in blocks of ``block`` with bounding boxes; each
     point is first measured against the block whose box is nearest, then only against
-    blocks whose box is closer than the best distance found so far."""
+    blocks whose box is closer than the best distance found so far.
+
+    Linear in K + M for points that follow the line (a truth centreline against its
+    estimate): the points are taken ``chunk`` at a time, and a chunk is compared only
+    with the blocks whose box can hold a nearest point of one of its points, i.e. is no
+    farther from the chunk's box than the smallest farthest-corner distance between the
+    two boxes (an upper bound of every point's nearest distance). Comparing every point
+    with every block's box took O(K x M / block) time and memory: 5 GB on a 10 km pipe."""
     pts = np.asarray(points, float)
     line = np.asarray(line, float)
     if len(line) == 1:
@@ -367,6 +374,23 @@ def nearest_on_polyline(points: np.ndarray, line: np.ndarray, block: int = 64) -
     ab2 = np.maximum(np.einsum("jsi,jsi->js", ab, ab), 1e-18)
     lo = np.minimum(a, b).min(axis=1)  # (n_blk, 3) boxes
     hi = np.maximum(a, b).max(axis=1)
+    best_q = np.empty_like(pts)
+    for c0 in range(0, len(pts), chunk):
+        P = pts[c0:c0 + chunk]
+        c_lo, c_hi = P.min(axis=0), P.max(axis=0)
+        far2 = np.sum(np.maximum(np.abs(hi - c_lo), np.abs(c_hi - lo)) ** 2, axis=1)  # box to box, farthest
+        near2 = np.sum(np.maximum(np.maximum(lo - c_hi, c_lo - hi), 0.0) ** 2, axis=1)  # box to box, nearest
+        cand = np.flatnonzero(near2 <= far2.min() * (1.0 + 1e-9) + 1e-12)
+        best_q[c0:c0 + chunk] = _nearest_in_blocks(P, a[cand], ab[cand], ab2[cand], lo[cand], hi[cand])
+    return best_q
+
+
+def _nearest_in_blocks(pts: np.ndarray, a: np.ndarray, ab: np.ndarray, ab2: np.ndarray, lo: np.ndarray,
+                       hi: np.ndarray) -> np.ndarray:
+    """Nearest points of ``pts`` on the segments of the given blocks (n_blk, block, 3), with
+    the blocks' boxes ``lo``, ``hi`` (n_blk, 3): the nearest box first, then every block
+    whose box is closer than the best distance so far."""
+    n_blk, block = ab2.shape
     gap = np.maximum(np.maximum(lo[None] - pts[:, None], pts[:, None] - hi[None]), 0.0)
     lb2 = np.einsum("kji,kji->kj", gap, gap)  # (K, n_blk) lower bounds of the squared distance
     first = np.argmin(lb2, axis=1)
