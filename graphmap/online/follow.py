@@ -269,11 +269,37 @@ class RunFollower:
             self._sleep(self.options.poll_s)
 
     # --- reading ----------------------------------------------------------------------
+    def _imu_rows_fast(self, rows) -> bool:
+        """The common case in one numpy pass: every row well-formed, times increasing
+        (False: leave it to the row-by-row path, which names the bad line)."""
+        cols = self._imu.columns
+        if cols != list(IMU_COLUMNS) or any(len(f) != len(cols) for _, f in rows):
+            return False
+        try:
+            a = np.array([f for _, f in rows], dtype=float)
+        except ValueError:
+            return False
+        t = a[:, 0]
+        if not np.isfinite(a).all() or np.any(np.diff(t) <= 0) or (self.imu_t and not t[0] > self.imu_t[-1]):
+            return False
+        omega = a[:, 1:4] @ self._R.T
+        f = a[:, 4:7] @ self._R.T
+        tl = t.tolist()
+        om, fl = list(omega), list(f)
+        self.imu_t.extend(tl)
+        self.imu_omega_b.extend(om)
+        self.imu_f_b.extend(fl)
+        self._imu_q.extend(ImuEvent(ti, oi, fi) for ti, oi, fi in zip(tl, om, fl))
+        return True
+
     def poll(self, final: bool = False) -> bool:
         """Read what the files gained; True if anything did."""
         grew = False
         now_wall = self._wall()
-        for line, fields in self._imu.poll(final):
+        rows = self._imu.poll(final)
+        if rows and self._imu_rows_fast(rows):
+            rows, grew = [], True
+        for line, fields in rows:
             c = _numbers(self._imu.path, line, fields, self._imu.columns)
             t = c["t"]
             if self.imu_t and not t > self.imu_t[-1]:
