@@ -107,3 +107,4 @@ truth_spacing_m: 0.1            # spacing of truth.csv (the surveyed centreline)
 declare_stationary: false       # run.yaml gets no stationary_s: the estimators detect the still windows (ends and stops)
 control_points_every_m: null    # e.g. 200: gnss.csv control points (with t) every 200 m; see thesis_w_pipe.yaml
 pipe_section_m: null            # no straight lengths in a bore: unknown (null)
+straight_sections: false        # a bore curves everywhere: no straightness assumed (true would hold its zero-curvature stretches straight)

@@ -121,3 +121,4 @@ truth_spacing_m: 0.1            # spacing of truth.csv (the surveyed centreline)
 declare_stationary: true        # write the still windows into run.yaml (else estimators detect them)
 control_points_every_m: null    # e.g. 200: gnss.csv control points (with t) every 200 m; see thesis_w_pipe.yaml
 pipe_section_m: null            # lengths of the straight pipes, written to run.yaml; unknown here (null)
+straight_sections: true         # written to run.yaml: the duct is laid as straight lengths joined by bends (the estimator may hold its straights straight)

@@ -111,6 +111,15 @@ stationary_s: [[0, 30], [130, 160]]
 # the thesis experiment). Default: null (unknown).
 pipe_section_m: 6
 
+# Optional. Is the pipe laid as straight lengths joined by bends (rigid pipes, a jointed
+# duct, the thesis's PVC pipe)? true: the estimator looks for straight sections on its
+# first solution and holds them straight (GraphOptions.straight_sections). false: the pipe
+# curves continuously (an HDD bore, coiled PE pipe) and no straightness is assumed.
+# Default: null = not stated = false, unless pipe_section_m is given (pipes of a known
+# length are straight lengths). Stating true for a bore is harmful: its near-straight
+# stretches get held straight and the track bends at them (metres on a 400 m bore).
+straight_sections: true
+
 # Optional block (every key optional; null = not given). The product installed and its
 # limits, for the as-built deliverables (graphmap.asbuilt): bend radius and bending
 # strain along chainage with their sigma, depth of cover, the limits check in

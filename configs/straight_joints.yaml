@@ -84,6 +84,7 @@ control_points_every_m: null    # surveyed control points along the pipe every t
                                 # (ends excluded): gnss.csv rows cp1, cp2, ... with the time t the IMU passed
                                 # them and the gnss sigma_enu_m; null: entry and exit only
 pipe_section_m: 6.0             # the pipes are 6 m lengths: written to run.yaml (joint checkpoints); null if unknown
+straight_sections: null         # written to run.yaml when true/false; null: not stated (pipe_section_m above implies straight lengths)
 joint_shocks:                   # a jolt in the accelerometer as each wheel set crosses a joint socket
   peak_m_per_s2: 3.0            # peak vertical (body z) acceleration of the jolt: one sine period
   duration_s: 0.03              # its length (no net velocity change; the 0.3 mm rise is left out of the truth)

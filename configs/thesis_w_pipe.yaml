@@ -93,6 +93,7 @@ control_points_every_m: null    # surveyed control points along the pipe every t
                                 # (ends excluded): gnss.csv rows cp1, cp2, ... with the time t the IMU passed
                                 # them and the gnss sigma_enu_m; null: entry and exit only
 pipe_section_m: 6.0             # the pipes are 6 m lengths: written to run.yaml (joint checkpoints); null if unknown
+straight_sections: null         # written to run.yaml when true/false; null: not stated (pipe_section_m above implies straight lengths)
 # joint_shocks:                 # optional: jolts at the joints (see configs/straight_joints.yaml); the
 #   peak_m_per_s2: 3.0          # thesis gives no figure for them, so the reference experiment has none
 #   duration_s: 0.03

@@ -100,4 +100,17 @@ class RunConfig:
     site: SiteConfig | None = None
     stationary_s: tuple[tuple[float, float], ...] | None = None  # still windows, when known
     pipe_section_m: float | None = None  # length of the straight pipe sections, when known
+    # the pipe is laid as straight lengths joined by bends (rigid pipes, a jointed duct): True;
+    # continuously curving (an HDD bore, coiled PE): False; None: not stated (= False, unless
+    # pipe_section_m is given). See ``straight_lengths``.
+    straight_sections: bool | None = None
     pipe: PipeConfig = PipeConfig()  # the product and its limits (run.yaml ``pipe``)
+
+    @property
+    def straight_lengths(self) -> bool:
+        """Whether the pipe may be held straight where it looks straight: run.yaml's
+        ``straight_sections``, or, when that is not stated, whether ``pipe_section_m`` (the
+        length of its straight pipes) is given. Not assumed by default: on a continuously
+        curving bore the short stretches where the curvature passes through zero look
+        straight to the detector, and holding them straight bends the track there."""
+        return self.straight_sections if self.straight_sections is not None else self.pipe_section_m is not None

@@ -109,7 +109,7 @@ from graphmap.rundata import (
     TruthCentreline,
     TruthTrajectory,
 )
-from graphmap.yamlnodes import NodeReader, compose, line_of
+from graphmap.yamlnodes import NodeReader, compose, line_of, show
 
 # --- file names ----------------------------------------------------------------
 RUN_YAML = "run.yaml"
@@ -162,7 +162,7 @@ NAMED_AXES = {
 ROTATION_TOLERANCE = 1e-6  # |R^T R - I| and |det R - 1| allowed for a matrix in imu.axes
 
 RUN_TOP_KEYS = ("format", "name", "imu", "odometer", "gnss", "output", "site", "stationary_s",
-                "pipe_section_m", "pipe")
+                "pipe_section_m", "straight_sections", "pipe")
 PIPE_KEYS = ("outer_diameter_m", "min_bend_radius_m", "max_bending_strain", "min_cover_m", "curvature_span_m",
              "tick_interval_m")
 RUN_REQUIRED_TOP_KEYS = ("format", "name", "imu", "odometer")
@@ -251,13 +251,21 @@ def parse_run_config(text: str, path: str | Path = RUN_YAML) -> RunConfig:
     if "pipe_section_m" in top and not y.is_null(top["pipe_section_m"][1]):
         pipe_section = y.number(top["pipe_section_m"][1], "pipe_section_m", positive=True)
 
+    straight = None
+    if "straight_sections" in top and not y.is_null(top["straight_sections"][1]):
+        straight = y.value(top["straight_sections"][1])
+        if not isinstance(straight, bool):
+            raise y.error(top["straight_sections"][1], "straight_sections must be true or false "
+                          f"(is the pipe laid as straight lengths joined by bends?), got {show(top['straight_sections'][1])}")
+
     pipe = PipeConfig()
     if "pipe" in top and not y.is_null(top["pipe"][1]):
         pipe = _parse_pipe(y, top["pipe"][1], top["pipe"][0])
 
     return RunConfig(format=fmt, name=name, imu=imu, odometer=odometer,
                      gnss=GnssConfig(lever_arm_b_m=gnss_lever, pos_files=pos_files), output=OutputConfig(crs=crs, station_interval_m=station_interval),
-                     site=site, stationary_s=stationary, pipe_section_m=pipe_section, pipe=pipe)
+                     site=site, stationary_s=stationary, pipe_section_m=pipe_section,
+                     straight_sections=straight, pipe=pipe)
 
 
 def _parse_pipe(y: NodeReader, node: yaml.Node, owner: yaml.Node) -> PipeConfig:
@@ -459,6 +467,8 @@ def run_config_to_yaml(cfg: RunConfig) -> str:
         lines.append(f"stationary_s: {_ywindows(cfg.stationary_s)}")
     if cfg.pipe_section_m is not None:
         lines.append(f"pipe_section_m: {_yfloat(cfg.pipe_section_m)}")
+    if cfg.straight_sections is not None:
+        lines.append(f"straight_sections: {'true' if cfg.straight_sections else 'false'}")
     if cfg.pipe != PipeConfig():
         lines.append("pipe:")
         for key in PIPE_KEYS:

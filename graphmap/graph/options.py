@@ -141,9 +141,14 @@ class GraphOptions:
 
     # --- pipe geometry (graphmap.graph.pipefactors; added after a first solve) ---------
     straight_sections: bool = True
-    """Detect straight sections on the first solution (graphmap.graph.sections) and
-    constrain every keyframe inside one onto the line through its first and last
-    keyframe, then re-solve. A continuously curving pipe yields no section."""
+    """Where the pipe is laid as straight lengths (run.yaml ``straight_sections: true``,
+    or ``pipe_section_m`` given), detect straight sections on the first solution
+    (graphmap.graph.sections), constrain every keyframe inside one onto the line through
+    its first and last keyframe, and re-solve. On a pipe not stated to be straight
+    lengths (a bore) nothing is detected: its short zero-curvature stretches look
+    straight to the detector (measured on configs/curved_400m.yaml: 14 false sections,
+    max horizontal 8.5 m and RMS(err/sigma) 7 with them, 4.6 m and 1.7 without).
+    False: never."""
     straight_sigma_m: float = 0.005
     """1-sigma of a keyframe's offset from its section's line (pipe straightness and
     the probe's play in the pipe)."""

@@ -220,9 +220,13 @@ def pipe_factors(builder, values: gtsam.Values, options, cal_key: int,
     notes = []
     sections: list[SectionUse] = []
     joints: list[JointUse] = []
-    if detection is None and (o.straight_sections or o.joints):
+    straight = o.straight_sections and builder.run.config.straight_lengths
+    if o.straight_sections and not straight:
+        notes.append("straight sections: none assumed (run.yaml does not state straight_sections: true, "
+                     "nor pipe_section_m: a continuously curving pipe)")
+    if detection is None and (straight or o.joints):
         detection = detect_sections(tr.t_s, tr.p_n_m, tr.R_nb, section_settings(o), tr.axis_b)
-    if o.straight_sections and detection is not None:
+    if straight and detection is not None:
         noise = block_robust(o.straight_kernel, o.straight_kernel_threshold,
                              gtsam.noiseModel.Isotropic.Sigma(2, o.straight_sigma_m))
         dir_noise = None

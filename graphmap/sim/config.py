@@ -119,6 +119,7 @@ class SimConfig:
     pipe_section_m: float | None = None  # length of the straight pipes, written to run.yaml when known
     joint_shocks: SimJointShocks | None = None  # jolts in the accelerometer at the joints (every pipe_section_m)
     stops: tuple[SimStop, ...] = ()  # intermediate stops in each pull (timeline.stops)
+    straight_sections: bool | None = None  # written to run.yaml: the pipe is laid as straight lengths
 
     def with_length_scaled(self, factor: float) -> "SimConfig":
         """The same pipe with every piece's length multiplied (e.g. a 1 km version)."""
@@ -255,6 +256,7 @@ def _parse(root: Section) -> SimConfig:
     declare = root.take("declare_stationary", True, kind=bool)
     control_every = root.number("control_points_every_m", None, positive=True)
     section_m = root.number("pipe_section_m", None, positive=True)
+    straight = root.take("straight_sections", None, kind=bool)
     shocks = None
     js = root.section("joint_shocks", required=False)
     if js is not None:
@@ -268,7 +270,7 @@ def _parse(root: Section) -> SimConfig:
     return SimConfig(name, lat, lon, h, heading, pitch, tuple(pieces), still_start, still_end, speed,
                      imu_rate, odo_rate, osc_a, osc_hz, jerks, jerk_v, jerk_w, roll0, roll_drift, roll_wobble,
                      return_pass, imu, odometer, gnss, crs, marker_spacing, truth_spacing, declare, control_every, section_m,
-                     shocks, tuple(stops))
+                     shocks, tuple(stops), straight)
 
 
 def _calibration(od: Section) -> str:

@@ -258,4 +258,5 @@ def _run_config(c: _Common, name: str, still) -> RunConfig:
         site=SiteConfig(cfg.site_lat_deg, cfg.site_lon_deg, cfg.site_h_m),
         stationary_s=None if still is None else tuple((float(a), float(b)) for a, b in still),
         pipe_section_m=cfg.pipe_section_m,
+        straight_sections=cfg.straight_sections,
     )

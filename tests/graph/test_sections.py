@@ -138,13 +138,45 @@ def test_a_section_laid_over_a_bend_is_rejected_by_the_kernel(w_run):
 
 
 def test_curved_bore_is_left_alone():
+    """A bore (run.yaml straight_sections: false, as configs/curved_bore.yaml writes) gets
+    no straightness; stated as straight lengths, the detector still finds no section."""
     cfg = dataclasses.replace(load_sim_config(CONFIGS / "curved_bore.yaml"), return_pass=False)
     run = simulate(cfg, seed=1).forward
+    assert run.config.straight_sections is False and not run.config.straight_lengths
     plain = graph.estimate(run, GraphOptions(**PLAIN, marginals=False))
     est = graph.estimate(run, GraphOptions(marginals=False))
+    assert any(n.startswith("straight sections: none assumed") for n in est.notes)
+    assert not any(n.startswith("pipe factors") for n in est.notes)
+    np.testing.assert_array_equal(est.p_n_m, plain.p_n_m)
+
+    stated = dataclasses.replace(run, config=dataclasses.replace(run.config, straight_sections=True))
+    est = graph.estimate(stated, GraphOptions(marginals=False))
     assert "straight sections: none detected" in est.notes
     assert not any(n.startswith("pipe factors") for n in est.notes)
     np.testing.assert_array_equal(est.p_n_m, plain.p_n_m)
+
+
+@pytest.mark.parametrize("stated, section_m, expected", [(None, None, False), (None, 6.0, True), (True, None, True),
+                                                         (False, 6.0, False), (False, None, False)])
+def test_straight_lengths_follow_run_yaml(stated, section_m, expected):
+    from graphmap.io import parse_run_config, run_config_to_yaml
+
+    base = parse_run_config((CONFIGS / "run_example.yaml").read_text())
+    run_cfg = dataclasses.replace(base, straight_sections=stated, pipe_section_m=section_m)
+    assert run_cfg.straight_lengths is expected
+    back = parse_run_config(run_config_to_yaml(run_cfg))  # run.yaml keeps the statement
+    assert back.straight_sections is stated and back.straight_lengths is expected
+
+
+def test_straight_sections_must_be_a_boolean():
+    from graphmap.errors import InputError
+    from graphmap.io import parse_run_config
+
+    text = (CONFIGS / "run_example.yaml").read_text().replace("straight_sections: true", "straight_sections: 6")
+    line = next(i for i, t in enumerate(text.splitlines(), 1) if t.startswith("straight_sections"))
+    with pytest.raises(InputError, match="straight_sections must be true or false") as exc:
+        parse_run_config(text, "run.yaml")
+    assert f"run.yaml:{line}:" in str(exc.value)
 
 
 def test_polyline_subset_keeps_bends_and_drops_straights():
