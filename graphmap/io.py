@@ -68,11 +68,13 @@ from __future__ import annotations
 import contextlib
 import csv
 import json
+import logging
 import math
 import os
 import re
 import shutil
 import tempfile
+import time
 import warnings
 from pathlib import Path
 from typing import Iterator, Sequence
@@ -110,6 +112,9 @@ from graphmap.rundata import (
     TruthTrajectory,
 )
 from graphmap.yamlnodes import NodeReader, compose, line_of, show
+
+log = logging.getLogger(__name__)
+_PROGRESS_ROWS = 500_000  # write_run logs each file of a run with at least this many IMU rows (~1.4 h at 100 Hz)
 
 # --- file names ----------------------------------------------------------------
 RUN_YAML = "run.yaml"
@@ -945,21 +950,28 @@ def write_run(run: Run, directory: str | Path, *, overwrite: bool = False) -> Pa
     replaced as a whole (never merged). ``imu.csv`` is written in the sensor axes
     of ``run.config.imu`` (see the module docstring)."""
     target = Path(directory)
+    started = time.perf_counter()
+
+    def step(name: str, write) -> None:
+        write(run, tmp)
+        if len(run.imu.t_s) >= _PROGRESS_ROWS:  # a long pass: say how far the writing got
+            log.info("%s: wrote %s (%.1f s)", target.name, name, time.perf_counter() - started)
+
     with atomic_directory(target, overwrite=overwrite) as tmp:
-        _write_run_yaml(run, tmp)
-        _write_imu(run, tmp)
-        _write_odometer(run, tmp)
-        _write_gnss(run, tmp)
+        step(RUN_YAML, _write_run_yaml)
+        step(IMU_CSV, _write_imu)
+        step(ODOMETER_CSV, _write_odometer)
+        step(GNSS_CSV, _write_gnss)
         if run.markers is not None:
-            _write_markers(run, tmp)
+            step(MARKERS_CSV, _write_markers)
         if run.truth is not None:
-            _write_truth(run, tmp)
+            step(TRUTH_CSV, _write_truth)
         if run.truth_trajectory is not None:
-            _write_truth_trajectory(run, tmp)
+            step(TRUTH_TRAJECTORY_CSV, _write_truth_trajectory)
         if run.sim_truth is not None:
-            _write_sim_truth(run, tmp)
+            step(SIM_TRUTH_YAML, _write_sim_truth)
         if run.surface is not None:
-            _write_surface(run, tmp)
+            step(SURFACE_CSV, _write_surface)
     return target
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -120,6 +121,7 @@ def _add_joint_shocks(f_b: np.ndarray, t_s: np.ndarray, motion: Motion, joints_m
 def _pass(c: _Common, pipe: PipeGeometry, t0_s: float, slips_s, name: str,
           rng: np.random.Generator, joints_m: np.ndarray | None = None) -> tuple[Run, float]:
     """One pass; ``joints_m``: chainages of the joints along this pass (joint shocks)."""
+    started = time.perf_counter()
     cfg = c.cfg
     duration = pipe.length_m / cfg.pull_speed_m_per_s  # moving time; the stops add to it
     stops = tuple((st.at_fraction, st.duration_s) for st in cfg.stops)
@@ -148,13 +150,17 @@ def _pass(c: _Common, pipe: PipeGeometry, t0_s: float, slips_s, name: str,
 
     n_imu = int(np.floor(t_local_end * cfg.imu_rate_hz + 1e-9)) + 1
     t_imu_local = np.arange(n_imu) / cfg.imu_rate_hz
+    log.info("%s: motion over %.0f s; true states at %d IMU epochs (%.1f s)", name, t_local_end, n_imu,
+             time.perf_counter() - started)
     states = true_states(pipe, motion, t_imu_local, c.mount_pitch_rad, c.mount_heading_rad)
     omega_b, f_b = exact_imu(states, c.frame)
     if joints_m is not None and len(joints_m) and cfg.joint_shocks is not None:
         f_b = _add_joint_shocks(f_b, t_imu_local, motion, joints_m, cfg.joint_shocks)
     if not c.ideal:
+        log.info("%s: IMU errors (%.1f s)", name, time.perf_counter() - started)
         omega_b, f_b = corrupt_imu(omega_b, f_b, cfg.imu_rate_hz, c.imu_errors, c.draw, rng)
     t_imu = t0_s + t_imu_local
+    log.info("%s: odometer, fixes, truth (%.1f s)", name, time.perf_counter() - started)
 
     n_odo = int(np.floor(t_local_end * cfg.odometer_rate_hz + 1e-9)) + 1
     t_odo_local = np.arange(n_odo) / cfg.odometer_rate_hz
@@ -187,7 +193,8 @@ def _pass(c: _Common, pipe: PipeGeometry, t0_s: float, slips_s, name: str,
                                   c.draw.gyro_turn_on_rad_per_s, c.draw.accel_turn_on_m_per_s2,
                                   tuple(slips_s), still),
     )
-    log.info("simulated %s: %.1f m, %.0f s, %d IMU samples", name, pipe.length_m, t_local_end, n_imu)
+    log.info("simulated %s: %.1f m, %.0f s, %d IMU samples (%.1f s)", name, pipe.length_m, t_local_end, n_imu,
+             time.perf_counter() - started)
     return run, t0_s + t_local_end
 
 
