@@ -74,6 +74,9 @@ def write_as_logger(src: str | Path, dst: str | Path, speed: float = 20.0, chunk
             t_data = t0 + (time.time() - start) * speed
             if stop_at_s is not None and t_data >= stop_at_s:
                 for fh, rows, i in streams:
+                    while i < len(rows) and rows[i][0] <= stop_at_s:
+                        fh.write(rows[i][1])
+                        i += 1
                     if i < len(rows):
                         fh.write(rows[i][1][:len(rows[i][1]) // 2])  # cut off in the middle of a line
                 break

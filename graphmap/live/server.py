@@ -164,9 +164,9 @@ class LiveServer:
         app.router.add_get("/static/plotly.min.js", self._plotly)
         for name in STATIC_FILES[1:]:
             app.router.add_get(f"/static/{name}", self._file_handler(static / name))
-        self._runner = web.AppRunner(app, access_log=None)
+        self._runner = web.AppRunner(app, access_log=None, shutdown_timeout=1.0)
         await self._runner.setup()
-        site = web.TCPSite(self._runner, self.host, self.port, shutdown_timeout=1.0)
+        site = web.TCPSite(self._runner, self.host, self.port)
         await site.start()
         sock = site._server.sockets[0]  # the bound port (port 0: the one the OS chose)
         self.port = sock.getsockname()[1]

@@ -504,7 +504,15 @@ class RunFollower:
                                                d / SIM_TRUTH_YAML)
         if (d / SURFACE_CSV).exists():
             opt["surface"] = read_surface(d / SURFACE_CSV)
-        run = Run(config=self.config, imu=imu, odometer=odo, gnss=tuple(self.fixes.values()), directory=d, **opt)
+        config = self.config
+        t0, t1 = float(imu.t_s[0]), float(imu.t_s[-1])
+        windows = config.stationary_s
+        if windows and any(b > t1 for _, b in windows):  # a pass cut short: the still windows it reached
+            kept = tuple((a, min(b, t1)) for a, b in windows if a < t1)
+            log.warning("the followed data end at %.1f s: still windows %s used as %s for the outputs", t1,
+                        list(windows), list(kept))
+            config = replace(config, stationary_s=kept)
+        run = Run(config=config, imu=imu, odometer=odo, gnss=tuple(self.fixes.values()), directory=d, **opt)
         from graphmap.plausibility import check_run
         return check_run(run)[0]
 
