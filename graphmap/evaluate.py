@@ -112,24 +112,41 @@ def arc_length(p_m: np.ndarray) -> np.ndarray:
 
 def _decimate_still(p: np.ndarray, min_step_m: float) -> np.ndarray:
     """Indices of the epochs kept: each at least ``min_step_m`` from the previous kept one
-    (the last epoch is always kept if it moved at all)."""
+    (the last epoch is always kept if it moved at all).
+
+    The test is ``np.linalg.norm(p[i] - last) >= min_step_m``, taken exactly as written only
+    where it is close: the squared distance in Python floats (the same differences, summed
+    perhaps in another order: a few ulps apart) decides every epoch more than a relative
+    1e-9 away from the threshold, ~50x faster than a numpy call per epoch (2 million
+    epochs of a 10 km pass at the IMU rate took ~15 s)."""
     keep = [0]
-    last = p[0]
-    for i in range(1, len(p)):
-        if np.linalg.norm(p[i] - last) >= min_step_m:
+    rows = np.asarray(p, float).tolist()
+    lx, ly, lz = rows[0]
+    below, above = (min_step_m * (1.0 - 1e-9)) ** 2, (min_step_m * (1.0 + 1e-9)) ** 2
+    for i in range(1, len(rows)):
+        x, y, z = rows[i]
+        dx, dy, dz = x - lx, y - ly, z - lz
+        d2 = dx * dx + dy * dy + dz * dz
+        if d2 < below:
+            continue
+        if d2 > above or np.linalg.norm(p[i] - np.array([lx, ly, lz])) >= min_step_m:
             keep.append(i)
-            last = p[i]
+            lx, ly, lz = x, y, z
     return np.asarray(keep, dtype=int)
 
 
 def _densify(s: np.ndarray, max_step_m: float) -> np.ndarray:
     """Parameter values (in index units, fractional) so that consecutive chainage steps
-    of ``s`` are at most ``max_step_m``."""
-    out = [np.array([0.0])]
-    for i in range(len(s) - 1):
-        n = max(1, int(math.ceil((s[i + 1] - s[i]) / max_step_m - 1e-9)))
-        out.append(i + np.arange(1, n + 1) / n)
-    return np.concatenate(out)
+    of ``s`` are at most ``max_step_m``: 0, then for each interval i split in n_i equal
+    steps ``i + (1..n_i) / n_i`` (vectorised; the same arithmetic as a loop per interval)."""
+    s = np.asarray(s, float)
+    if len(s) < 2:
+        return np.array([0.0])
+    n = np.maximum(1, np.ceil(np.diff(s) / max_step_m - 1e-9)).astype(np.int64)
+    start = np.concatenate([[0], np.cumsum(n)[:-1]])
+    i = np.repeat(np.arange(len(n)), n)
+    j = np.arange(int(n.sum())) - np.repeat(start, n) + 1
+    return np.concatenate([[0.0], i + j / np.repeat(n, n)])
 
 
 def centreline(est: TrajectoryEstimate, crs: str | None = None) -> Centreline:
