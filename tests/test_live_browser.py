@@ -1,5 +1,8 @@
 """The live page in a real browser: Debian's headless Chromium driven by Selenium
-(chromium-driver), during a --realtime replay of the reference run at 12x.
+(chromium-driver), while the reference run is replayed at 12x real time by the logger
+stand-in (graphmap.live.logger) into a directory that ``graphmap online --follow --serve``
+follows. The logger starts once the page is connected, so that a slow start of the browser
+cannot miss the slip. (The served --realtime replay is tested in tests/test_live_server.py.)
 
 Asserts that the displayed chainage advances and that the slip alarm shows during the
 simulated 96-102 s wheel slip (and only around it), then that the final verdict
@@ -105,13 +108,24 @@ def test_live_page_chainage_advances_and_slip_alarm_shows(tmp_path):
     driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)  # first: it takes seconds to start
     port = _free_port()
     url = f"http://127.0.0.1:{port}/"
-    proc = subprocess.Popen([sys.executable, "-m", "graphmap.cli", "online", str(RUN), "--out", str(tmp_path / "out"),
-                             "--realtime", "--speed", str(SPEED), "--serve", f"127.0.0.1:{port}", "--linger", "60",
-                             "--figure-workers", "0", "-q"], stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
-                            text=True)
+    run_dir = tmp_path / RUN.name
+    config = tmp_path / "compass.yaml"  # the pipe's bearing at the entry pit by compass (README, Live view)
+    config.write_text("online:\n  initial_heading_deg: 60.0\n  heading_sigma_deg: 5.0\n")
+    proc = subprocess.Popen([sys.executable, "-m", "graphmap.cli", "online", str(run_dir), "--follow", "--out",
+                             str(tmp_path / "out"), "--config", str(config), "--serve", f"127.0.0.1:{port}",
+                             "--linger", "60", "--idle-timeout", "60", "--figure-workers", "0", "-q"],
+                            stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    writer = None
     try:
         _wait_http(url, proc)
         driver.get(url)
+        t0 = time.monotonic()
+        while driver.find_element("id", "connection").text != "live":
+            assert time.monotonic() - t0 < 60, "the page did not connect to the event stream"
+            time.sleep(0.1)
+        # the page is up: now the logger starts writing the pass
+        writer = subprocess.Popen([sys.executable, "-m", "graphmap.live.logger", str(RUN), str(run_dir), "--speed",
+                                   str(SPEED), "--entry-at", "20", "--exit-at", "150"])
         # record, in the page, every displayed chainage and every moment the alarm is shown
         driver.execute_script(OBSERVER_JS)
         shot = False
@@ -151,6 +165,8 @@ def test_live_page_chainage_advances_and_slip_alarm_shows(tmp_path):
         if driver is not None:
             driver.quit()
         shutil.rmtree(profile, ignore_errors=True)
+        if writer is not None:
+            writer.wait(timeout=60)
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)  # ends the --linger
         proc.wait(timeout=30)
