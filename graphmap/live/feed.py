@@ -7,7 +7,8 @@ Messages are JSON objects with a ``type`` and a sequence number ``seq``:
 ``point``   one live estimate (``LivePoint``): time [s], chainage [m], ENU position [m],
             1-sigma [m], speed [m/s], the robust odometer weights, update time and
             latency [ms], and the plan's +-2-sigma band edges (the track offset across
-            its direction by twice the horizontal sigma across it) [m]
+            its direction by twice the horizontal sigma across it; none where the live
+            estimate jumped, e.g. when the exit fix turned the plan) [m]
 ``status``  fixes received and in the graph, the slip alarm, the provisional verdict
 ``final``   the final estimate after the stream (its track at about 1 Hz with its
             sigma), the integrity verdict and its reasons, where the outputs went
@@ -43,6 +44,8 @@ SLIP_WEIGHT = 0.5
 SIGMA_TARGET_M = 0.10
 SIGMA_ACCEPTABLE_M = 0.30
 FINAL_POINTS_MAX = 2000
+MIN_STEP_M = 0.05  # a shorter step of the live estimate keeps the direction of the one before
+JUMP_M = 0.5  # a step of the live estimate longer than this and than 3x speed x time has no band edge
 
 
 def _f(x) -> float | None:
@@ -90,6 +93,7 @@ class LiveFeed:
                               "verdict_so_far": "pending: waiting for data", "level": "pending",
                               "ended": False, "message": ""}
         self._final: dict | None = None
+        self._across = None  # unit vector across the direction of travel (the plan's band)
         self._listeners: dict[int, Callable[[dict], None]] = {}
         self._next_id = 0
 
@@ -138,8 +142,16 @@ class LiveFeed:
                 q = self._points[-1]
                 d = np.array([p[0] - q.e_m, p[1] - q.n_m])
                 nd = float(np.hypot(*d))
-                if nd > 1e-6 and np.all(np.isfinite(sig[:2])):
-                    across = np.array([-d[1], d[0]]) / nd
+                # a jump of the live estimate (a GNSS fix turned the plan) is no direction of travel
+                travel = float(np.linalg.norm(live.v_n_m_per_s[:2])) * max(float(live.t_s) - q.t_s, 0.0)
+                across = None
+                if MIN_STEP_M <= nd <= max(JUMP_M, 3.0 * travel):
+                    across = self._across = np.array([-d[1], d[0]]) / nd
+                elif nd < MIN_STEP_M:  # standing (nearly) still: the direction of travel so far
+                    across = self._across
+                else:
+                    self._across = None
+                if across is not None and np.all(np.isfinite(sig[:2])):
                     s_across = float(np.sqrt(across[0] ** 2 * sig[0] ** 2 + across[1] ** 2 * sig[1] ** 2))
                     left = (float(p[0] + 2 * s_across * across[0]), float(p[1] + 2 * s_across * across[1]))
                     right = (float(p[0] - 2 * s_across * across[0]), float(p[1] - 2 * s_across * across[1]))

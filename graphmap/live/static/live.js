@@ -7,9 +7,18 @@ const $ = (id) => document.getElementById(id);
 const fmt = (x, d) => (x === null || x === undefined || !isFinite(x)) ? "\u2013" : Number(x).toFixed(d);
 
 function planTraces() {
-  const p = state.points, withBand = p.filter((q) => q.band_left_en_m && q.band_right_en_m);
-  const bx = withBand.map((q) => q.band_left_en_m[0]).concat(withBand.map((q) => q.band_right_en_m[0]).reverse());
-  const by = withBand.map((q) => q.band_left_en_m[1]).concat(withBand.map((q) => q.band_right_en_m[1]).reverse());
+  // the band as one polygon per stretch with band edges (a jump of the estimate has none), null-separated
+  const p = state.points, bx = [], by = [];
+  let run = [];
+  const flush = () => {
+    if (run.length > 1) {
+      bx.push(...run.map((q) => q.band_left_en_m[0]), ...run.map((q) => q.band_right_en_m[0]).reverse(), null);
+      by.push(...run.map((q) => q.band_left_en_m[1]), ...run.map((q) => q.band_right_en_m[1]).reverse(), null);
+    }
+    run = [];
+  };
+  for (const q of p) { if (q.band_left_en_m && q.band_right_en_m) run.push(q); else flush(); }
+  flush();
   const tr = [
     { x: bx, y: by, fill: "toself", mode: "lines", line: { width: 0 }, fillcolor: "rgba(31,119,180,0.20)", name: "\u00b12\u03c3 band", hoverinfo: "skip" },
     { x: p.map((q) => q.e_m), y: p.map((q) => q.n_m), mode: "lines", line: { color: "#1f77b4", width: 3 }, name: "live estimate" },
