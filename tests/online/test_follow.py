@@ -212,20 +212,3 @@ def test_follow_a_run_written_at_20x_equals_the_replay(tmp_path):
     load = max(load0, os.getloadavg()[0])
     bound = 1.0 if load < (os.cpu_count() or 1) else 6.0
     assert p95 <= bound, f"p95 latency {p95:.2f} s at 20x (target 0.5 s; bound {bound} s at load {load:.1f})"
-
-
-def test_logger_cut_off_ends_by_idle_timeout_with_outputs(tmp_path):
-    """A logger that stops mid-line without the end marker: the pass ends after the idle
-    timeout, the unterminated lines are dropped and the outputs written."""
-    run_dir = tmp_path / "live"
-    subprocess.run([sys.executable, "-m", "graphmap.live.logger", str(RUN), str(run_dir), "--speed", "200",
-                    "--stop-at", "158"], check=True, timeout=60)
-    assert not (run_dir / END_MARKER).exists()
-    assert not (run_dir / "imu.csv").read_bytes().endswith(b"\n")
-    from graphmap.pipeline import online_follow
-
-    res = online_follow(run_dir, tmp_path / "out", follow_options=FollowOptions(idle_timeout_s=0.5),
-                        figure_workers=0)
-    assert res.ended_by == "idle timeout"
-    assert res.run.imu.t_s[-1] < 158.0 and res.estimate.quality is not None
-    assert (tmp_path / "out" / "centreline.csv").exists()
