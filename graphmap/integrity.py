@@ -4,7 +4,8 @@ for an estimate, so that a wrong centreline does not go out silently.
 Factor graph (fg-batch, fg-isam2's final graph): ``assess_graph``.
 
 - Non-finite values (states, the graph's error, marginal sigmas): FAIL.
-- Convergence: a final stage the solver reported as not converged, or a Gauss-Newton
+- Convergence: a solver stage (``graphmap.results.SolverStage``, warm starts aside) that
+  did not converge, or a Gauss-Newton
   step from the solution that still lowers the cost by more than
   ``convergence_rel_decrease``: FAIL (not a minimum).
 - Global test: every factor's residual whitened with its *base* noise model (the
@@ -49,7 +50,8 @@ from typing import Callable
 
 import numpy as np
 
-from graphmap.results import (FactorGroupFit, FixCheck, PriorCheck, Quality, SlipCheck, TrajectoryEstimate)
+from graphmap.results import (FactorGroupFit, FixCheck, PriorCheck, Quality, SlipCheck, TrajectoryEstimate,
+                              stages_converged)
 
 PASS, WARN, FAIL = "PASS", "WARN", "FAIL"
 _RANK = {PASS: 0, WARN: 1, FAIL: 2}
@@ -267,13 +269,13 @@ def calibration_findings(checks, s: IntegritySettings, two_fixes: bool) -> list[
 # --- the factor graph -------------------------------------------------------------------------
 def assess_graph(graph, values, builder, *, cov_p_n_m2: np.ndarray | None = None,
                  cal_cov: np.ndarray | None = None, marginals_error: str | None = None,
-                 solver_notes=(), prepare=None, odometer_weights=None, odometer_residuals=None,
+                 stages=(), prepare=None, odometer_weights=None, odometer_residuals=None,
                  settings: IntegritySettings | None = None) -> Quality:
     """The verdict on a solved graphmap graph. ``builder``: the pass's
     ``graphmap.graph.GraphBuilder`` (its GNSS priors, odometer increments, keyframe times,
     calibration prior); ``cov_p_n_m2`` (K, 3, 3) and ``cal_cov`` (3, 3): marginals at
     ``values`` (None when not computed; ``marginals_error`` says why they failed);
-    ``solver_notes``: the solver's notes (a final stage "not converged" is a FAIL);
+    ``stages``: the solve's ``SolverStage`` records (one not converged is a FAIL);
     ``odometer_weights``: the robust weight of each distance increment (with
     ``odometer_residuals``, their whitened residuals; default ``builder.distance_residuals``)."""
     import gtsam
@@ -303,7 +305,7 @@ def assess_graph(graph, values, builder, *, cov_p_n_m2: np.ndarray | None = None
         findings.append((WARN, f"no uncertainty: the marginal covariances failed ({marginals_error})"))
 
     # --- convergence ---------------------------------------------------------------------
-    converged = not any("not converged" in n for n in solver_notes)
+    converged = stages_converged(stages)
     if not converged:
         findings.append((FAIL, "the final Levenberg-Marquardt stage did not converge"))
     dec = _gauss_newton_decrease(graph, values, prepare)

@@ -400,8 +400,8 @@ def render_report(run: Run, est: TrajectoryEstimate, cl: Centreline, m: Metrics 
          else "this method does not weight the odometer measurements"),
     ]))
     fig("robust_weights")
-    if est.notes:
-        body.append("<h2>Remarks</h2><ul>" + "".join(f"<li>{_e(n)}</li>" for n in est.notes) + "</ul>")
+    if est.remarks:
+        body.append("<h2>Remarks</h2><ul>" + "".join(f"<li>{_e(n)}</li>" for n in est.remarks) + "</ul>")
     if files:
         body.append("<h2>Files delivered</h2><ul>" + "".join(f"<li>{_e(f)}</li>" for f in files) + "</ul>")
     if resolved_config is not None:

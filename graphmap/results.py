@@ -138,6 +138,85 @@ class JointPositionCovariance:
 
 
 @dataclass(frozen=True)
+class SolverStage:
+    """One stage of a method's solve, as the solver reported it (fg-batch's
+    Levenberg-Marquardt stages, fg-isam2's updates and Gauss-Newton relinearisations, an
+    EKF's smoothing pass). ``stage_lines`` renders them to the report's text.
+
+    ``name`` is the stage's label: "stage" (an odometer warm start), "final", "pipe
+    factors" (fg-batch's LM / fg-isam2's relinearisation with the pipe factors), "final
+    relinearisation", "iSAM2" (the stream's updates), "smoother" (EKF); ``solver``: "LM",
+    "Gauss-Newton" (iSAM2 rebuilt at the estimate), "iSAM2", "rts" or "fraser-potter".
+    ``iterations``: LM accepted steps, Gauss-Newton iterations, iSAM2 updates, EKF passes
+    (2: run again from the first pass's odometer scale error)."""
+
+    name: str
+    solver: str
+    iterations: int
+    converged: bool = True  # a tolerance was met (LM, Gauss-Newton); always True where nothing iterates
+    counts_in_verdict: bool = True  # False: a warm start whose solution only starts the next stage
+    kernel: str | None = None  # odometer (or pipe-factor) robust kernel: "huber", "tukey", "none"
+    quantisation: str | None = None  # odometer pulse quantisation: "white", "state", "none"
+    warm_start: bool = False  # a stage solved to start the next one (fg-isam2's pipe-factor warm start)
+    factors: int | None = None  # pipe factors in the stage
+    error_before: float | None = None  # graph error (0.5 chi2) at the start and end (LM)
+    error_after: float | None = None
+    last_step_m: float | None = None  # Gauss-Newton: largest keyframe move of the last iteration
+    keyframes: int | None = None  # iSAM2: keyframes in the estimate
+    downweighted: int | None = None  # odometer increments weighted below 0.5 at this stage's solution
+    restart_scale_error: float | None = None  # EKF: k the second pass started from
+    stated_scale_error: float | None = None  # EKF: run.yaml's k (beside restart_scale_error)
+    scope: str = ""  # which pass of a joint solve ("pass A"), "" for a single pass
+
+
+def _stage_lines(s: SolverStage) -> list[str]:
+    flag = "" if s.converged or not s.counts_in_verdict else " (not converged)"
+    if s.solver == "LM":
+        what = (f"{s.factors}, {s.kernel}" if s.name == "pipe factors"
+                else f"{s.kernel}, quantisation {s.quantisation}")
+        lines = [f"{s.name} ({what}): {s.iterations} LM iterations, "
+                 f"error {s.error_before:.4g} -> {s.error_after:.4g}{flag}"]
+    elif s.solver == "Gauss-Newton":
+        gn = (f"{s.iterations} Gauss-Newton iteration(s) (iSAM2 rebuilt at the estimate), last step "
+              f"{1e3 * s.last_step_m:.3f} mm{flag}")
+        if s.name == "pipe factors":
+            lines = [f"pipe factors ({s.factors}, {'warm start' if s.warm_start else 'final'}) added; "
+                     f"relinearisation: {gn}"]
+        else:
+            lines = [f"{s.name}: {gn}"]
+    elif s.solver == "iSAM2":
+        lines = [f"iSAM2: {s.iterations} updates, {s.keyframes} keyframes"]
+    elif s.solver in ("rts", "fraser-potter"):  # the method itself is described in the notes
+        lines = []
+        if s.restart_scale_error is not None:
+            k, k0 = 100 * s.restart_scale_error, 100 * (s.stated_scale_error or 0.0)
+            lines.append(f"odometer scale error: the pass run again from the smoothed k = {k:+.2f} % "
+                         f"(run.yaml: {k0:+.2f} %)" if s.solver == "rts" else
+                         f"odometer scale error: both passes run again from the first fusion's k = {k:+.2f} % "
+                         f"(run.yaml: {k0:+.2f} %)")
+    else:
+        raise ValueError(f"unknown solver {s.solver!r} of stage {s.name!r}")
+    if s.downweighted:
+        lines.append(downweighted_text(s.downweighted))
+    return [f"{s.scope}: {line}" for line in lines] if s.scope else lines
+
+
+def downweighted_text(n: int) -> str:
+    """The remark on odometer increments the robust kernel weighted below 0.5."""
+    return f"{n} odometer increment(s) down-weighted below 0.5 (slip?)"
+
+
+def stage_lines(stages) -> tuple[str, ...]:
+    """The report's text of solver stages, in order (the one place it is written)."""
+    return tuple(line for s in stages for line in _stage_lines(s))
+
+
+def stages_converged(stages) -> bool:
+    """False if a stage whose convergence counts in the verdict did not converge."""
+    return all(s.converged for s in stages if s.counts_in_verdict)
+
+
+@dataclass(frozen=True)
 class TrajectoryEstimate:
     method: str
     frame: LocalFrame
@@ -150,6 +229,12 @@ class TrajectoryEstimate:
     robust_weights: RobustWeights | None = None
     stationary_s: tuple[tuple[float, float], ...] = ()  # still windows used
     runtime_s: float = 0.0  # wall time of the estimation itself
-    notes: tuple[str, ...] = ()  # human-readable remarks for the report
+    notes: tuple[str, ...] = ()  # human-readable remarks for the report, besides the solver stages
     quality: Quality | None = None  # the adjustment's self-test (graphmap.integrity)
     joint_position_cov: JointPositionCovariance | None = None  # neighbouring keyframes' joint posterior (FG only)
+    stages: tuple[SolverStage, ...] = ()  # the solve, stage by stage (rendered by stage_lines)
+
+    @property
+    def remarks(self) -> tuple[str, ...]:
+        """The report's remarks: the solver stages' text (``stage_lines``), then the notes."""
+        return stage_lines(self.stages) + tuple(self.notes)

@@ -70,6 +70,27 @@ def test_clean_run_passes(run, clean):
     assert q.line() == "quality: PASS"
 
 
+def test_verdict_reads_convergence_from_the_solver_stages(run, options):
+    """The records, not text: a final stage that did not converge is a FAIL; a warm start
+    that did not (its solution only starts the next stage) is not."""
+    builder = graph.make_builder(run, options)
+    ps = graph.solve_pass_stages(builder, options)
+    assert [s.name for s in ps.stages][-1] == "pipe factors" and all(s.converged for s in ps.stages[2:])
+
+    def assess(stages):
+        return integrity.assess_graph(ps.graph, ps.values, builder, stages=stages)
+
+    ok = assess(ps.stages)
+    assert ok.converged is True and not any("did not converge" in r for r in ok.reasons)
+    final = next(i for i, s in enumerate(ps.stages) if s.name == "final")
+    stuck = ps.stages[:final] + (dataclasses.replace(ps.stages[final], converged=False),) + ps.stages[final + 1:]
+    q = assess(stuck)
+    assert q.verdict == "FAIL" and q.converged is False
+    assert "the final Levenberg-Marquardt stage did not converge" in q.reasons
+    warm = (dataclasses.replace(ps.stages[0], converged=False),) + ps.stages[1:]
+    assert assess(warm).converged is True
+
+
 def test_exit_fix_moved_5_m_along_the_pipe_is_flagged(run, clean, verdict):
     est, q = verdict(shift_fix(run, "exit", 5.0 * _along_track(run)))
     assert metrics(est, run).primary.max_horizontal_m > 1.0  # the result is wrong ...

@@ -14,7 +14,7 @@ from graphmap.evaluate import centreline, metrics
 from graphmap.outputs import write_method_outputs
 from graphmap.plots import comparison_figures, method_figures, png_bytes
 from graphmap.report import render_report
-from graphmap.results import OdometerCalibration, RobustWeights
+from graphmap.results import OdometerCalibration, RobustWeights, SolverStage
 from graphmap.rundata import SimulationTruth
 from test_evaluate import make_estimate, make_run
 
@@ -133,3 +133,17 @@ def test_comparison_figures_written(tmp_path):
                                        "comparison_horizontal_error.png", "comparison_height_error.png",
                                        "comparison_robust_weights.png"]
     assert all(p.read_bytes()[:4] == b"\x89PNG" for p in paths)
+
+
+def test_report_remarks_render_the_solver_stages_then_the_notes(tmp_path):
+    import dataclasses
+
+    run, est = _rich_case()
+    est = dataclasses.replace(est, notes=("position sigma between keyframes interpolated linearly",),
+                              stages=(SolverStage("final", "LM", 5, False, kernel="tukey", quantisation="state",
+                                                  error_before=1421.0, error_after=1399.55, downweighted=13),))
+    page = render_report(run, est, centreline(est, None), metrics(est, run), {})
+    text = " ".join(_parse(page).text)
+    i = text.index("final (tukey, quantisation state): 5 LM iterations, error 1421 -> 1400 (not converged)")
+    j = text.index("13 odometer increment(s) down-weighted below 0.5 (slip?)")
+    assert i < j < text.index("position sigma between keyframes interpolated linearly")

@@ -58,7 +58,7 @@ from graphmap.ekf.mechanisation import NavState, gravity_ned
 from graphmap.ekf.options import EkfOptions
 from graphmap.integrity import assess_filter
 from graphmap.geodesy import R_ENU_FROM_NED, LocalFrame, R_nb_from_euler, euler_from_R_nb
-from graphmap.results import OdometerCalibration, RobustWeights, TrajectoryEstimate
+from graphmap.results import OdometerCalibration, RobustWeights, SolverStage, TrajectoryEstimate
 from graphmap.rundata import Run
 
 __all__ = ["METHODS", "EkfOptions", "estimate"]
@@ -104,6 +104,8 @@ def estimate(run: Run, method: str, options: EkfOptions | None = None) -> Trajec
     out = filters.run_filter(setup)
     notes = [f"heading seeded from the entry->exit geometry: "
              f"{np.degrees(euler_from_R_nb(align.R_nb)[2]):.2f} deg"]
+    stages: list[SolverStage] = []
+    k_run_yaml = float(run.config.odometer.scale_error)
     if rts:
         out = filters.rts_smooth(out)
         P_pos = filters.position_covariance_at(out, out.t_s)
@@ -112,8 +114,10 @@ def estimate(run: Run, method: str, options: EkfOptions | None = None) -> Trajec
             setup = dataclasses.replace(setup, scale_error=k_first)
             out = filters.rts_smooth(filters.run_filter(setup))
             P_pos = filters.position_covariance_at(out, out.t_s)
-            notes.append(f"odometer scale error: the pass run again from the smoothed k = "
-                         f"{100 * k_first:+.2f} % (run.yaml: {100 * run.config.odometer.scale_error:+.2f} %)")
+            stages.append(SolverStage("smoother", "rts", 2, restart_scale_error=k_first,
+                                      stated_scale_error=k_run_yaml))
+        else:
+            stages.append(SolverStage("smoother", "rts", 1))
         notes.append("smoother: Rauch-Tung-Striebel over the forward pass (both pipe-end fixes)")
     elif variant.forward_backward:
         out, P_pos = _forward_backward(run, frame, align, windows, setup, out)
@@ -121,8 +125,10 @@ def estimate(run: Run, method: str, options: EkfOptions | None = None) -> Trajec
             k_first = float(out.scale_error)
             setup = dataclasses.replace(setup, scale_error=k_first)
             out, P_pos = _forward_backward(run, frame, align, windows, setup, filters.run_filter(setup))
-            notes.append(f"odometer scale error: both passes run again from the first fusion's k = "
-                         f"{100 * k_first:+.2f} % (run.yaml: {100 * run.config.odometer.scale_error:+.2f} %)")
+            stages.append(SolverStage("smoother", "fraser-potter", 2, restart_scale_error=k_first,
+                                      stated_scale_error=k_run_yaml))
+        else:
+            stages.append(SolverStage("smoother", "fraser-potter", 1))
         notes.append("forward-backward: two-filter (Fraser-Potter) fusion of attitude, position, mount "
                      "and odometer scale error (jointly) and velocity")
     else:
@@ -131,7 +137,7 @@ def estimate(run: Run, method: str, options: EkfOptions | None = None) -> Trajec
     log.info("%s: %d epochs in %.2f s", method, len(out.t_s), runtime)
     est = _to_estimate(method, frame, out, P_pos, run, variant, windows, runtime, tuple(notes),
                        options.scale_error_prior_sigma(run.config.odometer.scale_error_sigma))
-    return dataclasses.replace(est, quality=assess_filter(est, options.mount_sigma_rad))
+    return dataclasses.replace(est, stages=tuple(stages), quality=assess_filter(est, options.mount_sigma_rad))
 
 
 # --- setting up a pass ---------------------------------------------------------------

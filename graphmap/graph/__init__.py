@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import dataclass
 
+import gtsam
 import numpy as np
 
 from graphmap import alignment as _alignment
@@ -29,12 +31,13 @@ from graphmap.graph import solution as _solution
 from graphmap.graph.options import GraphOptions
 from graphmap.graph.ordering import pass_ordering
 from graphmap.integrity import assess_graph
-from graphmap.results import TrajectoryEstimate
+from graphmap.results import SolverStage, TrajectoryEstimate, stage_lines
 from graphmap.rundata import Run
 from graphmap.solvers.lm import optimize
 from graphmap.solvers.marginals import position_marginals
 
-__all__ = ["GraphOptions", "GraphBuilder", "estimate", "make_builder"]
+__all__ = ["GraphOptions", "GraphBuilder", "PassSolution", "estimate", "make_builder", "solve_pass",
+           "solve_pass_stages", "trajectory_from_solution"]
 
 log = logging.getLogger(__name__)
 METHOD = "fg-batch"
@@ -64,17 +67,28 @@ def estimate(run: Run, options: GraphOptions | None = None) -> TrajectoryEstimat
     t_start = time.perf_counter()
     o = options or GraphOptions()
     builder = make_builder(run, o)
-    graph, sol, notes, _ = solve_pass(builder, o)
-    return trajectory_from_solution(builder, graph, sol, o, notes, t_start)
+    ps = solve_pass_stages(builder, o)
+    return trajectory_from_solution(builder, ps.graph, ps.values, o, ps.notes, t_start, stages=ps.stages)
 
 
-def solve_pass(builder: GraphBuilder, o: GraphOptions):
+@dataclass(frozen=True)
+class PassSolution:
+    """A pass's staged solve: the final graph and its solution, the solver stages
+    (``graphmap.results.SolverStage``), the other remarks, the pipe factors (or None)."""
+
+    graph: gtsam.NonlinearFactorGraph
+    values: gtsam.Values
+    stages: tuple[SolverStage, ...]
+    notes: tuple[str, ...]
+    pipe: _pipe.PipeFactors | None
+
+
+def solve_pass_stages(builder: GraphBuilder, o: GraphOptions) -> PassSolution:
     """The staged solve of one pass: the warm-start stages, the final stage started from
     them (quantisation states guessed from the last), then the pipe factors (straight
-    sections, joints, chainage control points) when enabled. Returns (final graph,
-    solution, notes, PipeFactors or None)."""
+    sections, joints, chainage control points) when enabled."""
     lm = o.lm_settings(builder.n_keyframes)
-    notes = []
+    stages: list[SolverStage] = []
     values = None
     stage = None
     for stage in builder.warm_start_stages():
@@ -82,8 +96,8 @@ def solve_pass(builder: GraphBuilder, o: GraphOptions):
         x0 = values if values is not None else v0
         r0 = optimize(g0, x0, lm, prepare=builder.prepare, ordering=pass_ordering(builder, x0, CAL_KEY),
                       last_keys=[CAL_KEY], name=f"LM stage {stage.kernel}/{stage.quantisation}")
-        notes.append(f"stage ({stage.kernel}, quantisation {stage.quantisation}): {r0.iterations} LM "
-                     f"iterations, error {r0.initial_error:.4g} -> {r0.final_error:.4g}")
+        stages.append(r0.stage("stage", kernel=stage.kernel, quantisation=stage.quantisation, warm_start=True,
+                               counts_in_verdict=False))
         values = r0.values
     final = builder.final_stage()
     graph, v_init = builder.build(final)
@@ -92,22 +106,34 @@ def solve_pass(builder: GraphBuilder, o: GraphOptions):
     x0 = values if values is not None else v_init
     res = optimize(graph, x0, lm, prepare=builder.prepare, ordering=pass_ordering(builder, x0, CAL_KEY),
                    last_keys=[CAL_KEY], name=f"LM final {final.kernel}/{final.quantisation}")
-    notes.append(f"final ({final.kernel}, quantisation {final.quantisation}): {res.iterations} LM iterations, "
-                 f"error {res.initial_error:.4g} -> {res.final_error:.4g}{'' if res.converged else ' (not converged)'}")
+    stages.append(res.stage("final", kernel=final.kernel, quantisation=final.quantisation))
     sol = res.values
     pf = None
+    notes: tuple[str, ...] = ()
     if _pipe.wanted(o):
-        graph, sol, pipe_notes, pf = _pipe.refine(builder, graph, sol, o, CAL_KEY)
-        notes.extend(pipe_notes)
-    return graph, sol, notes, pf
+        graph, sol, pipe_stages, pf = _pipe.refine(builder, graph, sol, o, CAL_KEY)
+        stages.extend(pipe_stages)
+        notes = pf.notes
+    return PassSolution(graph, sol, tuple(stages), tuple(notes), pf)
 
 
-def trajectory_from_solution(builder: GraphBuilder, graph, sol, o: GraphOptions, notes: list[str],
-                             t_start: float, method: str = METHOD, prepare=None) -> TrajectoryEstimate:
+def solve_pass(builder: GraphBuilder, o: GraphOptions):
+    """``solve_pass_stages`` as a tuple (final graph, solution, notes, PipeFactors or None),
+    the notes being the stages' text (``graphmap.results.stage_lines``) and the remarks."""
+    ps = solve_pass_stages(builder, o)
+    return ps.graph, ps.values, list(stage_lines(ps.stages) + ps.notes), ps.pipe
+
+
+def trajectory_from_solution(builder: GraphBuilder, graph, sol, o: GraphOptions, notes,
+                             t_start: float, method: str = METHOD, prepare=None,
+                             stages: tuple[SolverStage, ...] = ()) -> TrajectoryEstimate:
     """The TrajectoryEstimate of ``builder``'s pass in a solved graph: keyframe states,
     position marginals, calibration, robust weights, densified to the output interval
     with the IMU. ``t_start`` (perf_counter) dates the runtime. ``prepare``: of every
-    builder in ``graph`` (default ``builder.prepare``; see ``graphmap.solvers.lm``)."""
+    builder in ``graph`` (default ``builder.prepare``; see ``graphmap.solvers.lm``).
+    ``stages``: the solve's records (the verdict reads their convergence; the last, if it is
+    the whole solve's, gets the count of down-weighted odometer increments); ``notes``: the
+    other remarks."""
     Xk = _pipe.keys_of(builder)[0]
     K = builder.n_keyframes
     st = _solution.keyframe_states(builder, sol, CAL_KEY)
@@ -134,9 +160,11 @@ def trajectory_from_solution(builder: GraphBuilder, graph, sol, o: GraphOptions,
     r, w = ow.residuals, ow.weights.weight
     quality = assess_graph(graph, sol, builder, cov_p_n_m2=None if m is None else m.cov_p_n_m2,
                            cal_cov=None if m is None else m.cov_other[CAL_KEY], marginals_error=marginals_error,
-                           solver_notes=notes, prepare=prepare or builder.prepare, odometer_weights=w,
+                           stages=stages, prepare=prepare or builder.prepare, odometer_weights=w,
                            odometer_residuals=r)
-    if ow.note:
+    if stages and not stages[-1].scope:
+        stages = _solution.with_downweighted(stages, ow)
+    elif ow.note:  # text notes only (solve_pass), or a joint solve whose last stage is one pass's
         notes.append(ow.note)
 
     dt_imu = float(np.median(np.diff(builder.run.imu.t_s)))
@@ -150,4 +178,4 @@ def trajectory_from_solution(builder: GraphBuilder, graph, sol, o: GraphOptions,
         calibration=_solution.odometer_calibration(builder, st.calibration, cal_sigma),
         robust_weights=ow.weights,
         stationary_s=builder.stationary_s, runtime_s=time.perf_counter() - t_start, notes=tuple(notes),
-        quality=quality, joint_position_cov=joint)
+        quality=quality, joint_position_cov=joint, stages=tuple(stages))

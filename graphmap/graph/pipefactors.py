@@ -351,16 +351,17 @@ def refine(builder, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, opt
            detection: SectionDetection | None = None):
     """Add the pipe factors found on ``values`` (a solution of ``graph``) and re-solve from
     it, stage by stage (``staged_pipe_factors``). Returns (graph with them, new solution,
-    notes, PipeFactors)."""
+    the solver stages as ``graphmap.results.SolverStage`` s, PipeFactors; its ``notes``
+    the remarks on what was found)."""
     from graphmap.graph.ordering import pass_ordering
     from graphmap.solvers.lm import optimize
 
     o = options
     stages = staged_pipe_factors(builder, values, o, cal_key, detection)
     pf = stages[-1]
-    notes = list(pf.notes)
+    records = []
     if pf.graph.size() == 0:
-        return graph, values, notes, pf
+        return graph, values, (), pf
     g2 = graph
     for pf_st, kernel in zip(stages, [o.warm_start_kernel] * (len(stages) - 1) + [o.straight_kernel]):
         g2 = gtsam.NonlinearFactorGraph(graph)
@@ -369,7 +370,6 @@ def refine(builder, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, opt
                        ordering=pass_ordering(builder, values, cal_key), last_keys=[cal_key],
                        name=f"LM pipe factors {kernel}")
         values = res.values
-        notes.append(f"pipe factors ({pf_st.graph.size()}, {kernel}): {res.iterations} LM iterations, "
-                     f"error {res.initial_error:.4g} -> {res.final_error:.4g}"
-                     f"{'' if res.converged else ' (not converged)'}")
-    return g2, values, notes, pf
+        records.append(res.stage("pipe factors", factors=pf_st.graph.size(), kernel=kernel,
+                                 warm_start=pf_st is not pf))
+    return g2, values, tuple(records), pf

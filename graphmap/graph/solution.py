@@ -1,5 +1,6 @@
 """What fg-batch and fg-isam2 both read off a solved pass: keyframe states, the odometer
-calibration, the odometer robust weights, the quantisation states of the final stage.
+calibration, the odometer robust weights (and their count on the last solver stage), the
+quantisation states of the final stage.
 
 Contract: pure functions of a builder (``GraphBuilder`` or the online
 ``StreamingBuilder``) and a solution ``gtsam.Values``; they call the builder's own
@@ -11,7 +12,7 @@ estimate), so both methods map a solution to their output the same way.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import gtsam
 import numpy as np
@@ -19,7 +20,7 @@ import numpy as np
 from graphmap.graph.builder import CAL_KEY, OdometerStage, kernel_weight
 from graphmap.graph.initial import InitialGuess
 from graphmap.graph.pipefactors import keys_of
-from graphmap.results import OdometerCalibration, RobustWeights
+from graphmap.results import OdometerCalibration, RobustWeights, SolverStage, downweighted_text
 
 
 # keyframe states of a solution (attitude, position, velocity, biases, calibration C): the
@@ -52,7 +53,12 @@ def odometer_calibration(builder, cal: np.ndarray, cal_sigma=(None, None, None))
 class OdometerWeights:
     residuals: np.ndarray  # whitened distance residual per increment
     weights: RobustWeights  # robust weight per increment, at the middle of its interval
-    note: str | None  # "n odometer increment(s) down-weighted below 0.5 (slip?)", or None
+    rejected: int  # increments weighted below 0.5
+
+    @property
+    def note(self) -> str | None:
+        """"n odometer increment(s) down-weighted below 0.5 (slip?)", or None."""
+        return downweighted_text(self.rejected) if self.rejected else None
 
 
 def odometer_weights(builder, sol: gtsam.Values, kernel: str, threshold: float) -> OdometerWeights:
@@ -60,9 +66,16 @@ def odometer_weights(builder, sol: gtsam.Values, kernel: str, threshold: float) 
     r = builder.distance_residuals(sol)
     w = kernel_weight(kernel, threshold, r)
     t_mid = 0.5 * (builder.t_kf_s[:-1] + builder.t_kf_s[1:])
-    rejected = int(np.sum(w < 0.5))
-    note = f"{rejected} odometer increment(s) down-weighted below 0.5 (slip?)" if rejected else None
-    return OdometerWeights(r, RobustWeights(t_mid, w), note)
+    return OdometerWeights(r, RobustWeights(t_mid, w), int(np.sum(w < 0.5)))
+
+
+def with_downweighted(stages, ow: OdometerWeights) -> tuple[SolverStage, ...]:
+    """``stages`` with the last one's count of down-weighted odometer increments (at the
+    final solution, which is the last stage's)."""
+    stages = tuple(stages)
+    if not stages or not ow.rejected:
+        return stages
+    return stages[:-1] + (replace(stages[-1], downweighted=ow.rejected),)
 
 
 def insert_quantisation_states(builder, values: gtsam.Values, stage: OdometerStage) -> None:

@@ -28,13 +28,14 @@ sigmas: one centreline, with both passes' information in it.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 
 import gtsam
 import numpy as np
 from graphmap.factors.straightness import perpendicular_basis, point_on_line_factor
-from graphmap.graph import make_builder, solve_pass, trajectory_from_solution
+from graphmap.graph import make_builder, solve_pass_stages, trajectory_from_solution
 from graphmap.graph import pipefactors as _pipe
 from graphmap.graph.builder import CAL_KEY, GraphBuilder
 from graphmap.graph.options import GraphOptions
@@ -110,10 +111,11 @@ def estimate_two_way(run_a: Run, run_b: Run, options: GraphOptions | None = None
     lm = o.lm_settings()
     ba = make_builder(run_a, o)
     bb = make_builder(run_b, o, frame=ba.frame, key_offset=KEY_OFFSET_B)
-    ga, sa, notes_a, _ = solve_pass(ba, o)
-    gb, sb, notes_b, _ = solve_pass(bb, o)
+    pa, pb = solve_pass_stages(ba, o), solve_pass_stages(bb, o)
+    ga, sa, gb, sb = pa.graph, pa.values, pb.graph, pb.values
+    stages = tuple(dataclasses.replace(s, scope=f"pass {p}") for p, ps in (("A", pa), ("B", pb)) for s in ps.stages)
     notes = [f"two-way: pass A {run_a.config.name}, pass B {run_b.config.name} (shared calibration)"]
-    notes += ["pass A: " + n for n in notes_a] + ["pass B: " + n for n in notes_b]
+    notes += ["pass A: " + n for n in pa.notes] + ["pass B: " + n for n in pb.notes]
 
     base = gtsam.NonlinearFactorGraph(ga)
     base.push_back(_without_calibration_prior(gb))
@@ -143,7 +145,7 @@ def estimate_two_way(run_a: Run, run_b: Run, options: GraphOptions | None = None
         notes.append(f"two-way association {round_ + 1}: {n_ab} A keyframes on B's track, {n_ba} B keyframes on "
                      f"A's ({x_ab + x_ba} gated out; lengths A {La:.2f} m, B {Lb:.2f} m); {res.iterations} LM "
                      f"iterations, error {res.initial_error:.4g} -> {res.final_error:.4g}")
-    return _pass_estimate(ba, graph, values, o, notes, t_start, prepare)
+    return _pass_estimate(ba, graph, values, o, notes, t_start, prepare, stages)
 
 
 def _value(values: gtsam.Values, key: int):
@@ -158,6 +160,6 @@ def _value(values: gtsam.Values, key: int):
 
 
 def _pass_estimate(builder: GraphBuilder, graph, sol, o: GraphOptions, notes, t_start,
-                   prepare=None) -> TrajectoryEstimate:
+                   prepare=None, stages=()) -> TrajectoryEstimate:
     """TrajectoryEstimate of ``builder``'s pass from a (joint) solution."""
-    return trajectory_from_solution(builder, graph, sol, o, notes, t_start, METHOD, prepare)
+    return trajectory_from_solution(builder, graph, sol, o, notes, t_start, METHOD, prepare, stages)

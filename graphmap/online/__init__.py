@@ -189,7 +189,7 @@ def _with_quality(sm: OnlineSmoother, est: TrajectoryEstimate) -> TrajectoryEsti
     except RuntimeError as exc:
         err = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
     weights = est.robust_weights.weight if est.robust_weights is not None else None
-    q = assess_graph(graph, sol, b, cov_p_n_m2=cov, cal_cov=cal, marginals_error=err, solver_notes=est.notes,
+    q = assess_graph(graph, sol, b, cov_p_n_m2=cov, cal_cov=cal, marginals_error=err, stages=est.stages,
                      prepare=lambda values: None, odometer_weights=weights)
     return replace(est, quality=q)
 

@@ -22,8 +22,8 @@ from gtsam.symbol_shorthand import X
 from graphmap.graph import pipefactors
 from graphmap.graph.builder import CAL_KEY
 from graphmap.graph.densify import densify
-from graphmap.graph.solution import keyframe_states, odometer_calibration, odometer_weights
-from graphmap.results import TrajectoryEstimate
+from graphmap.graph.solution import keyframe_states, odometer_calibration, odometer_weights, with_downweighted
+from graphmap.results import SolverStage, TrajectoryEstimate
 from graphmap.solvers.marginals import position_marginals
 
 METHOD = "fg-isam2"
@@ -46,27 +46,28 @@ def batch_graph(session, builder) -> tuple[list, gtsam.Values]:
     return factors, out
 
 
-def relinearise_all(session, options, n_keyframes: int, what: str, factors: list | None = None,
-                    est: gtsam.Values | None = None) -> str:
+def relinearise_all(session, options, n_keyframes: int, what: str, batch_factors: list | None = None,
+                    est: gtsam.Values | None = None, **labels) -> SolverStage:
     """Gauss-Newton iterations over the whole graph through iSAM2: each rebuilds iSAM2 at
     the current estimate (every factor relinearised there, robust weights included; one
-    batch elimination) until the keyframe positions move less than final_tolerance_m;
-    a note. (iSAM2's own force_relinearize only touches variables whose delta exceeds
-    its threshold, and leaves a nonlinear factor added last - fg-batch's pipe factors -
-    short of convergence: measured 1.7 cm.)"""
+    batch elimination) until the keyframe positions move less than final_tolerance_m.
+    ``batch_factors``: the factors of the first rebuild (default the live ones). Returns
+    the stage's record (``what``: its name; ``labels``: its other fields). (iSAM2's own
+    force_relinearize only touches variables whose delta exceeds its threshold, and
+    leaves a nonlinear factor added last - fg-batch's pipe factors - short of
+    convergence: measured 1.7 cm.)"""
     o = options
     if est is None:
         est = session.isam.calculateBestEstimate()
     it, move = 0, float("inf")
     while it < o.final_max_iterations and move > o.final_tolerance_m:
-        session.rebuild(factors if factors is not None and it == 0 else session.live_factors(), est)
+        session.rebuild(batch_factors if batch_factors is not None and it == 0 else session.live_factors(), est)
         new = session.isam.calculateBestEstimate()
         move = max(float(np.linalg.norm(new.atPose3(X(k)).translation() - est.atPose3(X(k)).translation()))
                    for k in range(n_keyframes))
         est = new
         it += 1
-    return (f"{what}: {it} Gauss-Newton iteration(s) (iSAM2 rebuilt at the estimate), last step "
-            f"{1e3 * move:.3f} mm{'' if move <= o.final_tolerance_m else ' (not converged)'}")
+    return SolverStage(what, "Gauss-Newton", it, move <= o.final_tolerance_m, last_step_m=move, **labels)
 
 
 def final_estimate(sm) -> TrajectoryEstimate:
@@ -74,7 +75,8 @@ def final_estimate(sm) -> TrajectoryEstimate:
     t_start = time.perf_counter()
     o, s, b = sm.options, sm.session, sm.builder
     K = b.n_keyframes
-    notes = [f"iSAM2: {s.update_count} updates, {b.n_keyframes} keyframes"]
+    stages = [SolverStage("iSAM2", "iSAM2", s.update_count, keyframes=b.n_keyframes)]
+    notes: list[str] = []
     b.materialise(sm.buffers.imu_data(), sm.buffers.odometer_data(), tuple(sm.fixes.objects.values()))
     b.gnss_priors = list(sm.fixes.priors)
     s.unmarginalise()
@@ -82,23 +84,22 @@ def final_estimate(sm) -> TrajectoryEstimate:
         factors, est = None, None
         if b.calibration_chain:
             factors, est = batch_graph(s, b)
-        notes.append(relinearise_all(s, o, K, "final relinearisation", factors, est))
+        stages.append(relinearise_all(s, o, K, "final relinearisation", factors, est))
     if pipefactors.wanted(sm.graph_options):
         # fg-batch's pipe factors (straight sections, joints, chainage control points),
         # found on the solution as fg-batch finds them and in its stages (Huber, then
         # Tukey in their place), each one more iSAM2 update and relinearisation
-        stages = pipefactors.staged_pipe_factors(b, s.isam.calculateBestEstimate(), sm.graph_options, CAL_KEY)
-        notes.extend(stages[-1].notes)
+        pipe_stages = pipefactors.staged_pipe_factors(b, s.isam.calculateBestEstimate(), sm.graph_options, CAL_KEY)
+        notes.extend(pipe_stages[-1].notes)
         previous: list = []
-        for i, pf in enumerate(stages):
+        for i, pf in enumerate(pipe_stages):
             if not pf.graph.size():
                 continue
             added = [pf.graph.at(j) for j in range(pf.graph.size())]
             s.update(pf.graph, gtsam.Values(), remove=previous)
             previous = added
-            what = "warm start" if i < len(stages) - 1 else "final"
-            notes.append(f"pipe factors ({pf.graph.size()}, {what}) added; "
-                         + relinearise_all(s, o, K, "relinearisation"))
+            stages.append(relinearise_all(s, o, K, "pipe factors", factors=pf.graph.size(),
+                                          warm_start=i < len(pipe_stages) - 1))
     sol = s.isam.calculateBestEstimate()  # full back-substitution (no wildfire)
     st = keyframe_states(b, sol)
     sigma_kf, cal_sigma = None, (None, None, None)
@@ -111,8 +112,6 @@ def final_estimate(sm) -> TrajectoryEstimate:
         cal_sigma = tuple(float(x) for x in np.sqrt(np.diag(m.cov_other[CAL_KEY])))
     go = sm.graph_options
     ow = odometer_weights(b, sol, go.odometer_kernel, go.odometer_kernel_threshold)
-    if ow.note:
-        notes.append(ow.note)
     missing = [name for name in ("entry", "exit") if name not in sm.fixes.in_graph]
     if missing:
         notes.append(f"no {' or '.join(missing)} fix in the graph")
@@ -123,4 +122,5 @@ def final_estimate(sm) -> TrajectoryEstimate:
     return TrajectoryEstimate(
         method=METHOD, frame=sm.frame, t_s=t_out, p_n_m=p_out, v_n_m_per_s=v_out, R_nb=R_out, sigma_p_n_m=s_out,
         calibration=odometer_calibration(b, st.calibration, cal_sigma), robust_weights=ow.weights,
-        stationary_s=sm.stationary_s, runtime_s=sm.recorder.runtime_s, notes=tuple(notes))
+        stationary_s=sm.stationary_s, runtime_s=sm.recorder.runtime_s, notes=tuple(notes),
+        stages=with_downweighted(stages, ow))

@@ -34,6 +34,8 @@ from typing import Callable
 import gtsam
 import numpy as np
 
+from graphmap.results import SolverStage
+
 log = logging.getLogger(__name__)
 
 
@@ -65,6 +67,12 @@ class LMResult:
     error_history: tuple[float, ...]
     corrections: int = 0  # accepted steps that were a rejected trial plus a correction step
     qr_solves: int = 0  # linear solves that fell back to QR (Cholesky indeterminate)
+
+    def stage(self, name: str, **labels) -> SolverStage:
+        """This solve as the estimate's record (``graphmap.results.SolverStage``, solver
+        "LM"); ``labels``: the stage's kernel, quantisation, factors ..."""
+        return SolverStage(name, "LM", self.iterations, self.converged, error_before=self.initial_error,
+                           error_after=self.final_error, **labels)
 
 
 def global_keys(linear: gtsam.GaussianFactorGraph, keys) -> list[int]:

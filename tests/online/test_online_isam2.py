@@ -142,7 +142,7 @@ def test_unknown_heading_with_a_still_start_does_not_break_isam2(run, batch):
     opts = OnlineOptions(heading="given", initial_heading_deg=float(true_heading - 90.0))
     sm = online.smoother_for(run, opts)
     est = online.run_stream(run, sm)
-    assert any("relinearisation" in n for n in est.notes)
+    assert any("relinearisation" in n for n in est.remarks)
     assert abs(np.degrees(sm._reanchored)) > 60.0  # the snap rotated the plan
     d = np.linalg.norm(est.p_n_m - batch.p_n_m, axis=1)
     assert d.max() < 0.10, f"max {d.max():.3f} m"
