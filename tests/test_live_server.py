@@ -178,13 +178,14 @@ def test_port_in_use_is_a_clear_error(tmp_path):
 def test_sigint_stops_the_served_replay_leaving_no_port_or_child(tmp_path):
     port = _free_port()
     url = f"http://127.0.0.1:{port}/"
-    # as fast as possible, so that the figure worker processes (they draw the outputs' figures
-    # after the estimate) are soon running when Ctrl-C comes
+    # a --realtime replay at 40x (160 s in 4 s), so that the figure worker processes (they draw the
+    # outputs' figures after the estimate) are soon running when Ctrl-C comes
     proc = subprocess.Popen([sys.executable, "-m", "graphmap.cli", "online", str(RUN), "--out", str(tmp_path / "o"),
-                             "--serve", f"127.0.0.1:{port}", "--figure-workers", "2", "-q"],
-                            stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+                             "--realtime", "--speed", "40", "--serve", f"127.0.0.1:{port}", "--figure-workers", "2",
+                             "-q"], stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
     try:
         _wait_state(url, proc)
+        t_up = time.monotonic()
         # a browser's event stream is open while Ctrl-C comes
         conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
         conn.request("GET", "/events")
@@ -195,6 +196,7 @@ def test_sigint_stops_the_served_replay_leaving_no_port_or_child(tmp_path):
             time.sleep(0.05)
         kids = _children(proc.pid)
         assert kids, "the figure worker processes should be running"
+        assert time.monotonic() - t_up > 0.9 * 130 / 40  # paced: the pull (30-160 s) took 130 s / 40
         time.sleep(0.3)
         proc.send_signal(signal.SIGINT)
         code = proc.wait(timeout=30)
