@@ -228,6 +228,7 @@ def online_follow(run_dir: str | Path, out_dir: str | Path, config_path: str | P
     config = load_estimator_config(config_path)
     follower = RunFollower(run_dir, follow_options, stop=stop)
     res = live_follow(follower, config.online, config.fg, progress=progress, on_update=on_update)
+    config = dataclasses.replace(config, online=res.options)  # the resolved configuration as used
     _write_online_outputs(out_dir, res.run, res.estimate, res.csv_text, config, figure_workers, guard)
     return res
 

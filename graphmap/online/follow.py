@@ -532,6 +532,7 @@ class FollowResult:
     csv_text: str
     run: Run
     ended_by: str
+    options: OnlineOptions  # the options in force (heading "given" where "alignment" was asked for)
 
 
 def _frame(follower: RunFollower) -> LocalFrame | None:
@@ -614,7 +615,7 @@ def live_follow(follower: RunFollower, options: OnlineOptions | None = None,
     run = follower.run()
     est = _with_quality(sm, sm.final_estimate())
     est = _with_runtime(est, time.perf_counter() - t0)
-    return FollowResult(est, sm.history, online_csv(sm.history), run, follower.ended_by or ENDED_BY_STOP)
+    return FollowResult(est, sm.history, online_csv(sm.history), run, follower.ended_by or ENDED_BY_STOP, options)
 
 
 def replay_at_speed(run: Run, options: OnlineOptions | None = None, graph_options: GraphOptions | None = None,
