@@ -26,6 +26,10 @@ nothing of their state. The pieces, one concern each:
 
 - ``graphmap.online.buffers.StreamBuffers``: the raw IMU and odometer streams;
 - ``graphmap.online.keyframes.KeyframeGrid``: the keyframe grid and the builders over it;
+- ``graphmap.online.intervals.StreamIntervals``: each keyframe interval preprocessed as the
+  batch preprocesses it (preintegration, odometer increments and their noise);
+- ``graphmap.online.builder.StreamingBuilder`` (a StreamIntervals): the batch's factors and
+  the stream's initial values of each keyframe, the calibration chain;
 - ``graphmap.online.session.IsamSession``: iSAM2, its linearisation point, frozen and
   marginalised keyframes, rebuilds;
 - ``graphmap.online.fixes.FixBook``: GNSS fixes, late fixes, the heading snap's geometry;
