@@ -5,7 +5,8 @@ preprocessed intervals of ``graphmap.online.intervals.StreamIntervals`` (its bas
 which owns them). The factors are ``GraphBuilder.keyframe_factors``, inherited
 unchanged, so the online graph *is* the batch graph; this class owns only the
 calibration chain (below) and the map from each chain factor to fg-batch's own
-(``batch_factor``). Returns factor graphs (``keyframe_factors``) and ``gtsam.Values``
+(``batch_factor``), and ties GNSS fixes to keyframes as the batch does (``gnss_prior``).
+Returns factor graphs (``keyframe_factors``) and ``gtsam.Values``
 (``start_values``, ``predicted_values``); calls ``graphmap.factors.odometer`` and
 gtsam's preintegration ``predict``; calls no solver. After the stream ``materialise``
 gives it the whole received run, for GraphBuilder's post-solve helpers.
@@ -34,7 +35,7 @@ from gtsam.symbol_shorthand import B, C, Q, V, X
 from graphmap.config import RunConfig
 from graphmap.factors import odometer as odo
 from graphmap.geodesy import LocalFrame
-from graphmap.graph.builder import CAL_KEY, OdometerStage, hold_samples, robust
+from graphmap.graph.builder import CAL_KEY, GnssPrior, OdometerStage, hold_samples, robust
 from graphmap.graph.options import GraphOptions
 from graphmap.online.intervals import StreamIntervals
 from graphmap.rundata import ImuData, OdometerData, Run
@@ -105,6 +106,12 @@ class StreamingBuilder(StreamIntervals):
         self._batch_version[id(link)] = (link, None)
         out.add(link)
         return out
+
+    def gnss_prior(self, name: str, t_s: float | None, p_n_m: np.ndarray, sigma_enu_m: np.ndarray) -> GnssPrior:
+        """fg-batch's ``GnssPrior`` of a fix over the keyframes so far (``GraphBuilder._assign_fix``:
+        the keyframe nearest its time - an untimed entry/exit: the middle of its still window
+        - or, passed while moving, the keyframe before its instant, with ``t_s``)."""
+        return self._assign_fix(name, t_s, p_n_m, sigma_enu_m)
 
     def batch_factor(self, f: gtsam.NonlinearFactor) -> gtsam.NonlinearFactor | None:
         """fg-batch's factor for factor ``f`` of this builder (None: a chain link, not in the batch)."""

@@ -5,7 +5,8 @@ are pending and which are in the graph (as ``GnssPrior`` s, fg-batch's record), 
 increments of fixes tied to an instant between keyframes, and whether the heading
 snap has happened. Reads the ``StreamingBuilder`` (keyframe times, still windows, held
 samples) and the ``StreamBuffers``; calls ``graphmap.alignment.occupation_time_s``
-(when an untimed entry/exit fix was occupied, as fg-batch ties it) and
+(when an untimed entry/exit fix was occupied), the builder's ``gnss_prior`` (the
+keyframe fg-batch ties a fix to: fg-batch's own code) and
 ``graphmap.factors.gnss`` / ``control_point`` for the factors. Returns the factors of
 the fixes that are due (``attach_due``, added to a graph the caller gives to iSAM2),
 whether the heading is observable (``heading_fixed``), the heading misclosure of an
@@ -87,18 +88,14 @@ class FixBook:
             t_target, p, sigma = self.fixes[name]
             if t_kf[-1] + half < t_target - EPS_T:
                 continue  # its keyframe is still to come
-            k = int(np.argmin(np.abs(t_kf - t_target)))
-            timed = self.objects[name].t_s is not None
-            if timed and b.still_window[k] < 0 and abs(t_kf[k] - t_target) > 1e-6:
+            prior = b.gnss_prior(name, self.objects[name].t_s, p, sigma)  # the keyframe fg-batch ties it to
+            if prior.t_s is not None:
                 # passed while moving: tied to the instant from the keyframe before it, as
                 # fg-batch does (graphmap.factors.control_point), once the IMU has reached it
                 if t_kf[-1] < t_target - EPS_T:
                     continue
-                k = int(np.clip(np.searchsorted(t_kf, t_target, side="right") - 1, 0, len(t_kf) - 1))
-                self.deltas[name] = self._imu_delta(b, k, t_target)
-                prior = GnssPrior(name, k, p, sigma, float(t_target))
-            else:
-                prior = GnssPrior(name, k, p, sigma)
+                self.deltas[name] = self._imu_delta(b, prior.keyframe, t_target)
+            k = prior.keyframe
             graph.add(self.prior_factor(prior, b))
             self.priors.append(prior)
             self.pending.remove(name)
