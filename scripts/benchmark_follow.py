@@ -11,7 +11,7 @@ compass bearing of the pipe at the entry pit (60 deg +- 5 deg, the truth being 5
 the exit fix then needs only Gauss-Newton steps). The final estimate is compared with
 the replay's (``graphmap online`` without --follow).
 
-    python scripts/benchmark_follow.py [--speed 20] [--repeats 1] [--out sample_runs/benchmarks/follow.md]
+    python scripts/benchmark_follow.py [--speed 20 [10 ...]] [--repeats 1] [--out sample_runs/benchmarks/follow.md]
 """
 
 from __future__ import annotations
@@ -45,8 +45,10 @@ def one(options: OnlineOptions, speed: float, replay_p: np.ndarray) -> dict:
         writer = subprocess.Popen([sys.executable, "-m", "graphmap.live.logger", str(RUN), str(run_dir), "--speed",
                                    str(speed), "--entry-at", "20", "--exit-at", "150", "--log", str(log)])
         stamps = []
+        cpu0, wall0 = time.process_time(), time.time()
         res = live_follow(RunFollower(run_dir, FollowOptions(idle_timeout_s=30)), options,
                           on_update=lambda u: stamps.append((u.live.t_s, time.time(), u.live.update_time_s)))
+        cpu_s, wall_s = time.process_time() - cpu0, time.time() - wall0
         writer.wait()
         w = pd.read_csv(log)
         lat, upd = [], []
@@ -60,38 +62,43 @@ def one(options: OnlineOptions, speed: float, replay_p: np.ndarray) -> dict:
         return {"n": len(lat), "p50": float(np.median(lat)), "p95": float(np.percentile(lat, 95)),
                 "max": float(lat.max()), "worst": worst, "max_update": float(max(upd)),
                 "diff_mm": 1e3 * float(np.abs(res.estimate.p_n_m - replay_p).max()),
-                "verdict": res.estimate.quality.verdict, "load": (load0, os.getloadavg()[0])}
+                "verdict": res.estimate.quality.verdict, "load": (load0, os.getloadavg()[0]),
+                "cpu_s": cpu_s, "wall_s": wall_s}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--speed", type=float, default=20.0)
+    ap.add_argument("--speed", type=float, nargs="+", default=[20.0], help="times real time (one or more)")
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--out", default=str(ROOT / "sample_runs" / "benchmarks" / "follow.md"))
     a = ap.parse_args()
     replay = live_replay(load_run(RUN)).estimate.p_n_m
     rows = []
-    for name, options in HEADINGS.items():
-        for r in range(a.repeats):
-            x = one(options, a.speed, replay)
-            print(name, r, {k: v for k, v in x.items() if k != "worst"}, flush=True)
-            rows.append((name, x))
-    lines = ["# graphmap online --follow: latency at {:g}x real time".format(a.speed), "",
-             f"`python scripts/benchmark_follow.py --speed {a.speed:g} --repeats {a.repeats}` "
+    for speed in a.speed:
+        for name, options in HEADINGS.items():
+            for r in range(a.repeats):
+                x = one(options, speed, replay)
+                print(speed, name, r, {k: v for k, v in x.items() if k != "worst"}, flush=True)
+                rows.append((speed, name, x))
+    speeds = " ".join(f"{v:g}" for v in a.speed)
+    lines = ["# graphmap online --follow: latency", "",
+             f"`python scripts/benchmark_follow.py --speed {speeds} --repeats {a.repeats}` "
              f"({time.strftime('%Y-%m-%d')}, {os.cpu_count()} cores shared with other work: the load average "
              "before/after each run is given, latency depends on it).", "",
              "Reference run `sample_runs/thesis-w-pipe/run-a-to-b` (160 s, 100 Hz IMU and odometer, keyframes "
              "every 1 s) appended by a writer process (`graphmap.live.logger`, 20 ms chunks, each ending inside "
              "a line first) while the follower polls every 20 ms. Latency: writer's flush of a keyframe's row "
              "-> that keyframe's estimate handed to the live view.", "",
-             "| initial heading | keyframes | p50 [s] | p95 [s] | max [s] | slowest (t of keyframe) | largest update [s] "
-             "| final vs replay [mm] | verdict | load avg before / after |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
-    for name, x in rows:
+             "CPU: the follower's process time over the wall time of the pass (the estimator needs about "
+             "two thirds of a core at 20x: a replay of this 160 s run costs ~5.3 s of CPU).", "",
+             "| speed | initial heading | keyframes | p50 [s] | p95 [s] | max [s] | slowest (t of keyframe) "
+             "| largest update [s] | CPU / wall | final vs replay [mm] | verdict | load avg before / after |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for speed, name, x in rows:
         worst = ", ".join(f"{lat:.2f} s ({t:.0f} s)" for lat, t in x["worst"])
-        lines.append(f"| {name} | {x['n']} | {x['p50']:.3f} | {x['p95']:.3f} | {x['max']:.3f} | {worst} | "
-                     f"{x['max_update']:.2f} | {x['diff_mm']:.3f} | {x['verdict']} | "
-                     f"{x['load'][0]:.1f} / {x['load'][1]:.1f} |")
+        lines.append(f"| {speed:g}x | {name} | {x['n']} | {x['p50']:.3f} | {x['p95']:.3f} | {x['max']:.3f} | {worst} | "
+                     f"{x['max_update']:.2f} | {x['cpu_s']:.1f} s / {x['wall_s']:.1f} s | {x['diff_mm']:.3f} | "
+                     f"{x['verdict']} | {x['load'][0]:.1f} / {x['load'][1]:.1f} |")
     lines += ["", "The slowest keyframes are those right after the exit fix: the update that takes it (with the "
               "heading unknown, a rotation of the whole plan and a rebuild of iSAM2) and the keyframes queued "
               "behind it. Target of issue #19: p95 <= 0.5 s at 20x.", ""]
