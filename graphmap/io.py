@@ -842,25 +842,161 @@ def load_run(directory: str | Path) -> Run:
 CSV_CHUNK_ROWS = 50_000  # rows formatted and written at a time (bounds the memory of the text)
 
 
-def _csv_cells(values: np.ndarray) -> list[str] | None:
-    """One column's cells as pandas ``to_csv`` writes them (the format of every run directory
-    written so far): float64 as the shortest repr that round-trips (Python's ``repr`` is
-    numpy's), NaN as an empty cell, integers in decimal. None for another dtype."""
-    if values.dtype == np.float64:
-        cells = list(map(float.__repr__, values.tolist()))
-        if np.isnan(values).any():
-            cells = ["" if c == "nan" else c for c in cells]
-        return cells
-    if values.dtype.kind in "iu":
-        return list(map(int.__repr__, values.tolist()))
-    return None
+# --- numbers as text, vectorised -------------------------------------------------------
+# The cells of every run directory so far are pandas' (Python's) float repr: the shortest
+# decimal that reads back to the same double. ``repr`` costs ~1 us a value, most of writing a
+# 10 km run (30 million values). ``_format_cells`` finds the same digits for a whole column
+# with numpy: in units of 10**k, where one ulp of x is 1 to 10 units, the doubles rounding to
+# x are the interval [lo, hi] around y = x / 10**k; a multiple of 10 inside it is the only
+# one and the shortest digits; otherwise they are the integer nearest y (repr's rule: the
+# shortest, then the nearest). y, lo and hi are computed in x87 extended precision (64-bit
+# significand, error < 0.015 units); a value whose decision lies within _MARGIN units of a
+# boundary or a tie, or outside 1e-30..1e60 (or zero, inf, NaN), is left to repr (~5 %).
+# The text is then laid out per group of equal (exponent, digit count, sign) in a byte
+# matrix. Checked against repr on millions of values (tests/test_io.py).
+_LD = np.longdouble
+_FAST_FLOATS = np.finfo(_LD).nmant >= 63  # else (long double = double) every float goes to repr
+_P10_LD = np.cumprod(np.concatenate([[_LD(1)], np.full(27, _LD(10))])).astype(_LD)  # exact to 10**27
+_P10_I = 10 ** np.arange(19, dtype=np.int64)
+_LOG10_2 = 0.30102999566398120
+_MARGIN = 0.02  # units of the last digit
+_INT64_MIN = np.iinfo(np.int64).min
+
+
+def _times_pow10(v: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """v * 10**k in long double, integer k with |k| <= 54 (one or two exact powers)."""
+    for part in (np.clip(k, -27, 27), k - np.clip(k, -27, 27)):
+        p = _P10_LD[np.abs(part)]
+        v = np.where(part >= 0, v * p, v / p)
+    return v
+
+
+def _shortest_digits(x: np.ndarray):
+    """(ok, D, decpt, n) for float64 x: repr(x)'s digits as the n-digit integer D, |x| =
+    0.D x 10**decpt; ok False where the fast path cannot decide (repr decides)."""
+    ax = np.abs(x)
+    ok = np.isfinite(x) & (ax >= 1e-30) & (ax < 1e60)
+    m, e = np.frexp(np.where(ok, ax, 1.0))
+    M = (m * 2.0 ** 53).astype(np.int64)  # x = M 2**E exactly
+    E = e.astype(np.int64) - 53
+    k = np.floor(E * _LOG10_2).astype(np.int64)
+    w = _times_pow10(np.ldexp(np.ones(len(x), _LD), E), -k)  # one ulp in units of 10**k
+    Mld = M.astype(_LD)
+    lo = (Mld - np.where(M == 2 ** 52, _LD(0.25), _LD(0.5))) * w  # below a power of two the ulp halves
+    hi = (Mld + _LD(0.5)) * w
+    y = Mld * w
+    f1 = np.ceil(lo / 10) * 10
+    has1 = f1 <= hi
+    sure1 = (np.abs(f1 - lo) > _MARGIN) & (np.abs(f1 - hi) > _MARGIN) & (np.abs(f1 - 10 - lo) > _MARGIN)
+    D0 = np.rint(y)
+    sure0 = (np.abs(np.abs(y - D0) - 0.5) > _MARGIN) & (D0 - lo > _MARGIN) & (hi - D0 > _MARGIN)
+    ok &= sure1 & (has1 | sure0) & (w >= 1.0) & (w < 10.0)
+    D = np.where(ok, np.where(has1, f1, D0), 1).astype(np.int64)
+    tz = np.zeros(len(x), np.int64)
+    z = D % 10 == 0
+    while z.any():  # strip the trailing zeros
+        D = np.where(z, D // 10, D)
+        tz += z
+        z = (D % 10 == 0) & (D > 0)
+    n = np.searchsorted(_P10_I, D, side="right")
+    return ok, D, n + k + tz, n
+
+
+def _digit_matrix(D: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """(N, max n) ASCII digits of D; column j the digit of 10**j."""
+    width = int(n.max()) if len(n) else 1
+    out = np.empty((len(D), width), np.uint8)
+    for j in range(width):
+        q = D // 10
+        out[:, j] = D - q * 10
+        D = q
+    out += ord("0")
+    return out
+
+
+def _cell_layout(is_int: bool, neg: int, decpt: int, n: int) -> tuple[bytes, list[int]]:
+    """The text of a cell with ``n`` digits at ``decpt`` (as Python's repr writes it: positional
+    for 1e-4 <= |x| < 1e16, else d.ddde+XX) as a template and the positions of its digits."""
+    sign = b"-" if neg else b""
+    s = len(sign)
+    if is_int:
+        return sign + b"0" * n, list(range(s, s + n))
+    if decpt <= -4 or decpt > 16:
+        ex = decpt - 1
+        tail = (b"e-" if ex < 0 else b"e+") + b"%02d" % abs(ex)
+        if n == 1:
+            return sign + b"0" + tail, [s]
+        return sign + b"0." + b"0" * (n - 1) + tail, [s] + list(range(s + 2, s + n + 1))
+    if decpt <= 0:
+        head = sign + b"0." + b"0" * (-decpt)
+        return head + b"0" * n, list(range(len(head), len(head) + n))
+    if decpt < n:
+        return (sign + b"0" * decpt + b"." + b"0" * (n - decpt),
+                list(range(s, s + decpt)) + list(range(s + decpt + 1, s + n + 1)))
+    return sign + b"0" * decpt + b".0", list(range(s, s + n))
+
+
+def _format_cells(values: np.ndarray) -> np.ndarray:
+    """(N, width) uint8: row i the cell text of values[i], NUL-padded: float64 as repr (NaN
+    an empty cell), integers in decimal."""
+    N = len(values)
+    is_int = values.dtype.kind in "iu"
+    if is_int:
+        safe = values.dtype.kind == "i" or N == 0 or int(values.max()) < 2 ** 63
+        v = values.astype(np.int64) if safe else np.zeros(N, np.int64)
+        ok = (v != _INT64_MIN) & safe
+        neg = v < 0
+        D = np.abs(np.where(ok, v, 0))
+        n = np.maximum(np.searchsorted(_P10_I, D, side="right"), 1)
+        decpt = n
+    else:
+        neg = np.signbit(values)
+        if _FAST_FLOATS:
+            ok, D, decpt, n = _shortest_digits(values)
+        else:
+            ok = np.zeros(N, bool)
+    blocks = []
+    if ok.any():
+        idx = np.flatnonzero(ok)
+        dig = _digit_matrix(D[idx], n[idx])
+        key = (decpt[idx] + 400) * 64 + n[idx] * 2 + neg[idx]
+        order = np.argsort(key, kind="stable")
+        ks = key[order]
+        cuts = np.flatnonzero(np.diff(ks)) + 1
+        for a, b in zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [len(ks)]])):
+            rows, kk = order[a:b], int(ks[a])
+            g_n = (kk >> 1) & 31
+            tmpl, pos = _cell_layout(is_int, kk & 1, (kk >> 6) - 400, g_n)
+            block = np.empty((b - a, len(tmpl)), np.uint8)
+            block[:] = np.frombuffer(tmpl, np.uint8)
+            block[:, pos] = dig[rows, g_n - 1::-1]
+            blocks.append((idx[rows], block))
+    slow = np.flatnonzero(~ok)
+    texts = np.array([b"" if x != x else repr(x).encode() for x in values[slow].tolist()], dtype=bytes)
+    slow_w = texts.dtype.itemsize if len(texts) else 0
+    out = np.zeros((N, max([blk.shape[1] for _, blk in blocks] + [slow_w, 1])), np.uint8)
+    for rows, block in blocks:
+        out[rows, :block.shape[1]] = block
+    if len(texts) and slow_w:
+        out[slow, :slow_w] = texts.view(np.uint8).reshape(len(texts), slow_w)
+    return out
+
+
+def _csv_rows(arrays: list[np.ndarray]) -> bytes:
+    """The lines of equal-length columns: cells joined by ',', each line ending '\n'."""
+    parts = []
+    for j, a in enumerate(arrays):
+        parts.append(_format_cells(a))
+        parts.append(np.full((len(a), 1), ord("\n") if j == len(arrays) - 1 else ord(","), np.uint8))
+    m = np.concatenate(parts, axis=1).ravel()
+    return m[m != 0].tobytes()
 
 
 def _write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
     """Write a numeric table, byte for byte as ``pd.DataFrame(columns).to_csv(path,
-    index=False, lineterminator="\\n")`` did, in linear time and bounded memory: each
-    column formatted with the C-level float repr, CHUNK rows at a time, no per-cell
-    Python call of pandas' csv writer (it took 2-3x longer)."""
+    index=False, lineterminator="\n")`` did, in linear time and bounded memory: CSV_CHUNK_ROWS
+    rows at a time, each column formatted by ``_format_cells`` (pandas' csv writer took
+    ~2.6 us a cell, repr ~1 us; this ~0.6 us)."""
     names = list(columns)
     arrays = [np.asarray(v) for v in columns.values()]
     n = len(arrays[0]) if arrays else 0
@@ -870,12 +1006,10 @@ def _write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
     if not simple:  # a table run directories never hold: pandas' own writer
         pd.DataFrame(columns).to_csv(path, index=False, lineterminator="\n")
         return
-    with open(path, "w", encoding="utf-8", newline="") as fh:
-        fh.write(",".join(names) + "\n")
+    with open(path, "wb") as fh:
+        fh.write((",".join(names) + "\n").encode())
         for a in range(0, n, CSV_CHUNK_ROWS):
-            cells = [_csv_cells(x[a:a + CSV_CHUNK_ROWS]) for x in arrays]
-            fh.write("\n".join(map(",".join, zip(*cells))))
-            fh.write("\n")
+            fh.write(_csv_rows([x[a:a + CSV_CHUNK_ROWS] for x in arrays]))
 
 
 def _write_run_yaml(run: Run, d: Path) -> None:

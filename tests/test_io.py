@@ -907,3 +907,30 @@ def test_writing_is_linear_in_the_rows(tmp_path):
         return best / n
     small, large = per_row(20_000), per_row(200_000)
     assert large < 2.0 * small, (small, large)
+
+
+@pytest.mark.parametrize("kind", ["normal", "small", "wide", "geodetic", "time", "integral", "powers of two",
+                                  "few digits", "any bits", "negative"])
+def test_vectorised_cells_are_python_repr(kind):
+    """_format_cells finds repr's shortest digits for whole columns; every value, including
+    the ones it leaves to repr, comes out as repr (NaN empty)."""
+    rng = np.random.default_rng(abs(hash(kind)) % 2**32)
+    n = 40_000
+    x = {"normal": lambda: rng.normal(size=n), "small": lambda: rng.normal(size=n) * 1e-5,
+         "wide": lambda: rng.choice([-1.0, 1.0], n) * 10 ** rng.uniform(-35, 65, n),
+         "geodetic": lambda: 29.8 + rng.normal(size=n) * 1e-3, "time": lambda: np.arange(n) * 0.01 + 1234.5,
+         "integral": lambda: rng.integers(-10**6, 10**6, n).astype(float),
+         "powers of two": lambda: 2.0 ** rng.integers(-120, 220, n),
+         "few digits": lambda: np.array([round(v, int(d)) for v, d in
+                                         zip((rng.normal(size=n) * 100).tolist(), rng.integers(0, 8, n))]),
+         "any bits": lambda: rng.integers(0x3800000000000000, 0x4800000000000000, n, dtype=np.uint64).view(np.float64),
+         "negative": lambda: -np.abs(rng.normal(size=n))}[kind]()
+    cells = [bytes(r).rstrip(b"\0").decode() for r in io._format_cells(x)]
+    assert cells == ["" if v != v else repr(v) for v in x.tolist()]
+
+
+def test_vectorised_cells_of_integers():
+    v = np.array([0, 1, -1, 9, 10, -10, 99, 2**53 + 1, -2**63, 2**63 - 1], np.int64)
+    assert [bytes(r).rstrip(b"\0").decode() for r in io._format_cells(v)] == [repr(int(a)) for a in v]
+    u = np.array([0, 2**64 - 1, 5], np.uint64)
+    assert [bytes(r).rstrip(b"\0").decode() for r in io._format_cells(u)] == [repr(int(a)) for a in u]
