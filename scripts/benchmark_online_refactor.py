@@ -92,6 +92,16 @@ def _stats(u: np.ndarray) -> str:
     return f"{np.median(u):.1f} / {np.percentile(u, 95):.1f} / {u.max():.1f}"
 
 
+def _revision(tree: Path) -> str:
+    """The tree's commit, and its uncommitted changes to graphmap/ (the estimators), if any."""
+    rev = subprocess.run(["git", "-C", str(tree), "rev-parse", "HEAD"], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    dirty = subprocess.run(["git", "-C", str(tree), "status", "--porcelain", "--untracked-files=no", "--",
+                            "graphmap"], capture_output=True, text=True, check=True).stdout.split("\n")
+    dirty = [line[3:] for line in dirty if line.strip()]
+    return f"`{rev}`" + (f" plus uncommitted changes to {', '.join(dirty)}" if dirty else "")
+
+
 def compare(label: str, config: str, seeds, base: Path, head: Path, work: Path) -> tuple[list[str], dict]:
     rows, lat = [], {"base": [], "head": []}
     text_diffs, verdict_diffs = [], []
@@ -126,7 +136,7 @@ def compare(label: str, config: str, seeds, base: Path, head: Path, work: Path) 
                     f"| {jb['fg-isam2']['wall_s']:.1f} / {jh['fg-isam2']['wall_s']:.1f} |")
         print(rows[-1], flush=True)
     lines = [f"### {label} ({config}, seeds {', '.join(str(s) for s in seeds)})", "",
-             f"Trees: base `{trees[0]}`, head `{trees[1]}`.", "",
+             f"Trees: base `{trees[0]}` at {_revision(base)}, head `{trees[1]}` at {_revision(head)}.", "",
              "| seed | fg-batch max abs dp [m] | fg-isam2 max abs dp [m] | <= 1e-6 m | fg-isam2 verdict base / head "
              "| remarks (as sets) | latency base p50 / p95 / max [ms] | latency head p50 / p95 / max [ms] "
              "| fg-batch wall base / head [s] | fg-isam2 wall base / head [s] |",
@@ -154,12 +164,6 @@ def main(argv=None) -> int:
     if a.worker:
         worker(*a.worker)
         return 0
-    base_rev = subprocess.run(["git", "-C", str(a.base), "rev-parse", "HEAD"], capture_output=True, text=True,
-                              check=True).stdout.strip()
-    head_rev = subprocess.run(["git", "-C", str(a.head), "rev-parse", "HEAD"], capture_output=True, text=True,
-                              check=True).stdout.strip()
-    dirty = subprocess.run(["git", "-C", str(a.head), "status", "--porcelain", "--untracked-files=no"],
-                           capture_output=True, text=True, check=True).stdout.strip()
     previous = a.out.read_text() if a.out.exists() else ""
     sections = {}
     marker = "### "
@@ -181,7 +185,7 @@ def main(argv=None) -> int:
         "Latency: fg-isam2's `update_ms` (online.csv) per keyframe. Remarks: the report's text lines "
         "(baseline `notes`, head `remarks`), compared as sets (the order of a few lines changed: the solver "
         "stages come first).", "",
-        f"Base: `{base_rev}`. Head: `{head_rev}`{' plus uncommitted changes' if dirty else ''}.", ""]
+        "Each section names the commits it compared.", ""]
     text = "\n".join(head) + "\n" + "\n".join(sections[k].rstrip("\n") + "\n" for k in ("W", "1km") if k in sections)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(text)
