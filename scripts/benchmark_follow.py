@@ -89,7 +89,8 @@ def main() -> None:
              "every 1 s) appended by a writer process (`graphmap.live.logger`, 20 ms chunks, each ending inside "
              "a line first) while the follower polls every 20 ms. Latency: writer's flush of a keyframe's row "
              "-> that keyframe's estimate handed to the live view.", "",
-             "CPU: the follower's process time over the wall time of the pass (the estimator needs about "
+             "CPU / wall: the follower's process time and wall time of `live_follow` (waiting for the writer to "
+             "start, the final estimate and its verdict included; the estimator alone needs about "
              "two thirds of a core at 20x: a replay of this 160 s run costs ~5.3 s of CPU).", "",
              "| speed | initial heading | keyframes | p50 [s] | p95 [s] | max [s] | slowest (t of keyframe) "
              "| largest update [s] | CPU / wall | final vs replay [mm] | verdict | load avg before / after |",
