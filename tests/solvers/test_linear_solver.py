@@ -1,8 +1,6 @@
 """The LM driver's linear solve: partial elimination with the global keys last
 (linear cost on a chain), QR where Cholesky fails, and the chronological ordering."""
 
-import time
-
 import gtsam
 import numpy as np
 
@@ -43,18 +41,19 @@ def test_partial_elimination_equals_full_solve():
 
 
 def test_partial_elimination_is_linear_in_length():
+    """No fill-in: with the global key eliminated last, every conditional of the chain keeps
+    the same few parents (the next variable and the global key) however long the chain, so
+    the Bayes net's size and the work per variable are constant (counted, not timed)."""
     rng = np.random.default_rng(1)
-    per = []
+    shapes = []
     for n in (1000, 8000):
-        g = _chain(n, rng)
-        s = LinearSolver(_order(n), [G])
-        t = []
-        for _ in range(3):
-            t0 = time.perf_counter()
-            s.solve(g)
-            t.append(time.perf_counter() - t0)
-        per.append(min(t) / n)
-    assert per[1] < 2.0 * per[0]  # quadratic would be 8x (shared machine: generous)
+        bn = LinearSolver(_order(n), [G]).bayes_net(_chain(n, rng))
+        assert bn.size() == n + 1
+        keys = [len(bn.at(i).keys()) for i in range(bn.size())]
+        entries = sum(bn.at(i).R().size + bn.at(i).S().size for i in range(bn.size()))
+        shapes.append((max(keys), entries / n))
+    assert shapes[0][0] == shapes[1][0] == 3  # k, k+1 and G: no separator grows
+    assert abs(shapes[1][1] - shapes[0][1]) < 1.0  # entries per variable: the same (a dense tail would grow)
 
 
 def test_qr_fallback_when_cholesky_fails():
