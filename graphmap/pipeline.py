@@ -193,12 +193,7 @@ def online_replay(run_dir: str | Path, out_dir: str | Path, config_path: str | P
         guard.check(out_dir)
     config = load_estimator_config(config_path)
     run = load_run(run_dir)
-    if realtime and speed != 1.0:
-        from graphmap.online.follow import replay_at_speed
-
-        res = replay_at_speed(run, config.online, config.fg, speed, progress)
-    else:
-        res = online.live_replay(run, config.online, config.fg, realtime=realtime, progress=progress)
+    res = online.live_replay(run, config.online, config.fg, realtime=realtime, progress=progress, speed=speed)
     _write_online_outputs(out_dir, run, res.estimate, res.csv_text, config, figure_workers, guard)
     return res.estimate
 

@@ -77,18 +77,23 @@ def smoother_for(run: Run, options: OnlineOptions | None = None,
     return OnlineSmoother(run.config, frame, windows, options, graph_options, alignment=al)
 
 
+def apply_event(smoother: OnlineSmoother, ev) -> LiveEstimate | None:
+    """Hand one stream event to ``smoother``; the live estimate it produced, if any."""
+    if isinstance(ev, ImuEvent):
+        return smoother.add_imu(ev.t_s, ev.omega_b_rad_per_s, ev.f_b_m_per_s2)
+    if isinstance(ev, OdometerEvent):
+        return smoother.add_odometer(ev.t_s, ev.count)
+    if isinstance(ev, GnssEvent):
+        return smoother.add_gnss(ev.fix, ev.t_s)
+    raise TypeError(type(ev))  # pragma: no cover - the streams yield only these
+
+
 def run_stream(run: Run, smoother: OnlineSmoother, realtime: bool = False,
-               progress: Callable[[LiveEstimate], None] | None = None) -> TrajectoryEstimate:
-    """Drive ``smoother`` with the run's measurements; the final estimate."""
-    for ev in paced(events(run, smoother.stationary_s), realtime):
-        if isinstance(ev, ImuEvent):
-            live = smoother.add_imu(ev.t_s, ev.omega_b_rad_per_s, ev.f_b_m_per_s2)
-        elif isinstance(ev, OdometerEvent):
-            live = smoother.add_odometer(ev.t_s, ev.count)
-        elif isinstance(ev, GnssEvent):
-            live = smoother.add_gnss(ev.fix, ev.t_s)
-        else:  # pragma: no cover - events() yields only these
-            raise TypeError(type(ev))
+               progress: Callable[[LiveEstimate], None] | None = None, speed: float = 1.0) -> TrajectoryEstimate:
+    """Drive ``smoother`` with the run's measurements (paced at ``speed`` times the
+    recording's own speed if ``realtime``); the final estimate."""
+    for ev in paced(events(run, smoother.stationary_s), realtime, speed):
+        live = apply_event(smoother, ev)
         if live is not None and progress is not None:
             progress(live)
     n_before = len(smoother.history)
@@ -118,15 +123,18 @@ class OnlineResult:
 
 def live_replay(run: Run, options: OnlineOptions | None = None, graph_options: GraphOptions | None = None,
                 realtime: bool | None = None,
-                progress: Callable[[LiveEstimate], None] | None = None) -> OnlineResult:
-    """Replay ``run`` as a live stream (at real speed if ``realtime``, default
-    ``options.realtime``) and return everything, writing nothing (a caller that writes
-    its own output directory atomically puts ``csv_text`` in it as ONLINE_CSV)."""
+                progress: Callable[[LiveEstimate], None] | None = None, speed: float = 1.0) -> OnlineResult:
+    """Replay ``run`` as a live stream (at ``speed`` times real speed if ``realtime``,
+    default ``options.realtime``: ``--realtime --speed X``, e.g. to demonstrate the live
+    view) and return everything, writing nothing (a caller that writes its own output
+    directory atomically puts ``csv_text`` in it as ONLINE_CSV)."""
+    if not speed > 0:
+        raise ValueError("speed must be positive")
     options = options or OnlineOptions()
     rt = options.realtime if realtime is None else realtime
     t0 = time.perf_counter()
     sm = smoother_for(run, options, graph_options)
-    est = _with_quality(sm, run_stream(run, sm, rt, progress))
+    est = _with_quality(sm, run_stream(run, sm, rt, progress, speed))
     est = _with_runtime(est, time.perf_counter() - t0)
     return OnlineResult(est, sm.history, online_csv(sm.history))
 

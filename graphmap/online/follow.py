@@ -38,8 +38,7 @@ cannot; ``live_follow`` uses ``heading = "given"`` (``initial_heading_deg`` with
 ``heading_sigma_deg``) until the exit fix fixes the plan. Measured on the reference pipe:
 final estimates 0.01 mm apart.
 
-``replay_at_speed`` is the replay of a finished run at N times its own speed (``graphmap
-online --realtime --speed N``), for demonstrating the live view.
+The growing files are read by ``graphmap.online.tail.CsvTail``.
 
 ``RunFollower.read_wall_s(t_s)`` is the wall time (``time.time``) at which the row of
 time ``t_s`` was read: the live view's latency is measured from it.
@@ -71,11 +70,11 @@ from graphmap.io import (GNSS_CSV, IMU_COLUMNS, IMU_CSV, MARKERS_CSV, ODOMETER_C
 from graphmap.online.isam2 import LiveEstimate, OnlineSmoother
 from graphmap.online.options import OnlineOptions
 from graphmap.online.stream import Event, GnssEvent, ImuEvent, OdometerEvent, release_time
+from graphmap.online.tail import CsvTail, csv_numbers
 from graphmap.results import TrajectoryEstimate
 from graphmap.rundata import GnssFix, ImuData, OdometerData, Run
 
-__all__ = ["END_MARKER", "DEFAULT_POLL_S", "FollowOptions", "FollowResult", "FollowUpdate", "RunFollower", "live_follow",
-           "replay_at_speed"]
+__all__ = ["END_MARKER", "DEFAULT_POLL_S", "FollowOptions", "FollowResult", "FollowUpdate", "RunFollower", "live_follow"]
 
 log = logging.getLogger(__name__)
 
@@ -111,108 +110,6 @@ class FollowOptions:
             raise ValueError(f"end_marker must be a file name, not {self.end_marker!r}")
 
 
-class _Tail:
-    """One CSV file read as it grows: the header, then complete data lines with their numbers."""
-
-    def __init__(self, path: Path, required: tuple[str, ...], optional: tuple[str, ...] = ()):
-        self.path = path
-        self.required, self.optional = required, optional
-        self.columns: list[str] | None = None
-        self._fh = None
-        self._ino = None
-        self._pos = 0
-        self._buf = b""
-        self._line = 0  # lines consumed (the header is line 1)
-
-    def close(self) -> None:
-        if self._fh is not None:
-            self._fh.close()
-            self._fh = None
-
-    def poll(self, final: bool = False) -> list[tuple[int, list[str]]]:
-        """The data rows completed since the last call: (line number, fields). ``final``:
-        the file is complete, so an unterminated last line is a row too."""
-        if self._fh is None:
-            try:
-                self._fh = open(self.path, "rb")
-            except FileNotFoundError:
-                return []
-            except OSError as exc:
-                raise InputError(self.path, None, f"cannot read: {exc}") from None
-            self._ino = os.fstat(self._fh.fileno()).st_ino
-        chunk = self._fh.read()
-        if chunk:
-            self._pos += len(chunk)
-            self._buf += chunk
-        else:
-            try:
-                st = os.stat(self.path)
-            except FileNotFoundError:
-                raise InputError(self.path, None, "was removed while being followed") from None
-            if st.st_ino != self._ino or st.st_size < self._pos:
-                raise InputError(self.path, None, "was truncated or replaced while being followed "
-                                                  "(the logger must append to it)")
-        *lines, self._buf = self._buf.split(b"\n")
-        if final and self._buf:
-            lines.append(self._buf)
-            self._buf = b""
-        rows = []
-        for raw in lines:
-            self._line += 1
-            try:
-                text = raw.decode("utf-8-sig" if self._line == 1 else "utf-8").rstrip("\r")
-            except UnicodeDecodeError as exc:
-                raise InputError(self.path, self._line, f"cannot decode: {exc}") from None
-            if self.columns is None:
-                self._header(text)
-                continue
-            rows.append((self._line, text.split(",")))
-        return rows
-
-    def unterminated(self) -> bool:
-        """Whether an incomplete last line is waiting."""
-        return bool(self._buf)
-
-    def drop_unterminated(self) -> None:
-        if self._buf:
-            log.warning("%s:%d: last line has no end (the logger stopped in the middle of it): not used",
-                        self.path, self._line + 1)
-            self._buf = b""
-
-    def _header(self, text: str) -> None:
-        names = [c.strip() for c in text.split(",")]
-        if not text.strip():
-            raise InputError(self.path, 1, "empty header line; expected the column names")
-        if len(set(names)) != len(names):
-            raise InputError(self.path, 1, "duplicate column in the header")
-        missing = [c for c in self.required if c not in names]
-        if missing:
-            raise InputError(self.path, 1, f"missing column(s) {', '.join(map(repr, missing))} "
-                                           f"(header must contain {', '.join(self.required)})")
-        unknown = [c for c in names if c not in self.required and c not in self.optional]
-        if unknown:
-            raise InputError(self.path, 1, f"unknown column(s) {', '.join(map(repr, unknown))} "
-                                           f"(allowed: {', '.join(self.required + self.optional)})")
-        self.columns = names
-
-
-def _numbers(path: Path, line: int, fields: list[str], columns: list[str]) -> dict[str, float]:
-    if len(fields) == 1 and not fields[0].strip():
-        raise InputError(path, line, "empty line (blank lines are not allowed)")
-    if len(fields) != len(columns):
-        raise InputError(path, line, f"expected {len(columns)} fields, saw {len(fields)}")
-    out = {}
-    for c, s in zip(columns, fields):
-        try:
-            v = float(s)
-        except ValueError:
-            raise InputError(path, line, f"column {c!r}: non-numeric value {s.strip()!r}") from None
-        if not math.isfinite(v):
-            raise InputError(path, line, f"column {c!r}: value is {'empty or NaN' if v != v else 'not finite'}")
-        out[c] = v
-    return out
-
-
 class RunFollower:
     """The growing files of one run directory (see the module docstring).
 
@@ -234,8 +131,8 @@ class RunFollower:
             raise InputError(d / RUN_YAML, None, "gnss.pos_files cannot be followed: give the fixes as gnss.csv "
                                                  "rows (graphmap import rtklib-pos adds them)")
         self._R = np.asarray(self.config.imu.R_body_from_sensor, float)
-        self._imu = _Tail(d / IMU_CSV, IMU_COLUMNS)
-        self._odo = _Tail(d / ODOMETER_CSV, ODOMETER_COLUMNS, ODOMETER_OPTIONAL_COLUMNS)
+        self._imu = CsvTail(d / IMU_CSV, IMU_COLUMNS)
+        self._odo = CsvTail(d / ODOMETER_CSV, ODOMETER_COLUMNS, ODOMETER_OPTIONAL_COLUMNS)
         self._gnss_path = d / GNSS_CSV
         self._gnss_stat = None
         # everything read, in file order
@@ -300,7 +197,7 @@ class RunFollower:
         if rows and self._imu_rows_fast(rows):
             rows, grew = [], True
         for line, fields in rows:
-            c = _numbers(self._imu.path, line, fields, self._imu.columns)
+            c = csv_numbers(self._imu.path, line, fields, self._imu.columns)
             t = c["t"]
             if self.imu_t and not t > self.imu_t[-1]:
                 raise InputError(self._imu.path, line, f"column 't' must be strictly increasing: {t!r} "
@@ -317,7 +214,7 @@ class RunFollower:
             self._read_t.append(self.imu_t[-1])
             self._read_wall.append(now_wall)
         for line, fields in self._odo.poll(final):
-            c = _numbers(self._odo.path, line, fields, self._odo.columns)
+            c = csv_numbers(self._odo.path, line, fields, self._odo.columns)
             t = c["t"]
             if self.odo_t and not t > self.odo_t[-1]:
                 raise InputError(self._odo.path, line, f"column 't' must be strictly increasing: {t!r} "
@@ -505,7 +402,7 @@ class RunFollower:
         if (d / SURFACE_CSV).exists():
             opt["surface"] = read_surface(d / SURFACE_CSV)
         config = self.config
-        t0, t1 = float(imu.t_s[0]), float(imu.t_s[-1])
+        t1 = float(imu.t_s[-1])
         windows = config.stationary_s
         if windows and any(b > t1 for _, b in windows):  # a pass cut short: the still windows it reached
             kept = tuple((a, min(b, t1)) for a, b in windows if a < t1)
@@ -561,7 +458,7 @@ def live_follow(follower: RunFollower, options: OnlineOptions | None = None,
     """Drive an OnlineSmoother with the followed stream until it ends; then the final
     estimate with its verdict, as ``graphmap.online.live_replay`` returns it (writes
     nothing). ``progress(live)`` and ``on_update(FollowUpdate)`` after every update."""
-    from graphmap.online import _with_quality, _with_runtime, online_csv
+    from graphmap.online import _with_quality, _with_runtime, apply_event, online_csv
 
     options = options or OnlineOptions()
     if options.heading == "alignment":
@@ -578,12 +475,7 @@ def live_follow(follower: RunFollower, options: OnlineOptions | None = None,
     waiting: list[Event] = []
 
     def feed(ev: Event) -> None:
-        if isinstance(ev, ImuEvent):
-            live = sm.add_imu(ev.t_s, ev.omega_b_rad_per_s, ev.f_b_m_per_s2)
-        elif isinstance(ev, OdometerEvent):
-            live = sm.add_odometer(ev.t_s, ev.count)
-        else:
-            live = sm.add_gnss(ev.fix, ev.t_s)
+        live = apply_event(sm, ev)
         if live is not None:
             report(live)
 
@@ -616,32 +508,3 @@ def live_follow(follower: RunFollower, options: OnlineOptions | None = None,
     est = _with_quality(sm, sm.final_estimate())
     est = _with_runtime(est, time.perf_counter() - t0)
     return FollowResult(est, sm.history, online_csv(sm.history), run, follower.ended_by or ENDED_BY_STOP, options)
-
-
-def replay_at_speed(run: Run, options: OnlineOptions | None = None, graph_options: GraphOptions | None = None,
-                    speed: float = 1.0, progress: Callable[[LiveEstimate], None] | None = None):
-    """``graphmap.online.live_replay`` paced at ``speed`` times the recording's own speed
-    (``--realtime --speed X``: a demonstration of the live view on a finished run);
-    returns its ``OnlineResult``."""
-    from graphmap.online import OnlineResult, _with_quality, _with_runtime, online_csv, smoother_for
-    from graphmap.online.stream import events, paced
-
-    if not speed > 0:
-        raise ValueError("speed must be positive")
-    t0 = time.perf_counter()
-    sm = smoother_for(run, options, graph_options)
-    for ev in paced(events(run, sm.stationary_s), True, speed):
-        if isinstance(ev, ImuEvent):
-            live = sm.add_imu(ev.t_s, ev.omega_b_rad_per_s, ev.f_b_m_per_s2)
-        elif isinstance(ev, OdometerEvent):
-            live = sm.add_odometer(ev.t_s, ev.count)
-        else:
-            live = sm.add_gnss(ev.fix, ev.t_s)
-        if live is not None and progress is not None:
-            progress(live)
-    n_before = len(sm.history)
-    sm.finish()
-    if progress is not None and len(sm.history) > n_before:
-        progress(sm.history[-1])
-    est = _with_runtime(_with_quality(sm, sm.final_estimate()), time.perf_counter() - t0)
-    return OnlineResult(est, sm.history, online_csv(sm.history))
