@@ -1089,7 +1089,7 @@ def write_run(run: Run, directory: str | Path, *, overwrite: bool = False) -> Pa
     def step(name: str, write) -> None:
         write(run, tmp)
         if len(run.imu.t_s) >= _PROGRESS_ROWS:  # a long pass: say how far the writing got
-            log.info("%s: wrote %s (%.1f s)", target.name, name, time.perf_counter() - started)
+            log.info("%s: wrote %s (%.1f s)", run.config.name, name, time.perf_counter() - started)
 
     with atomic_directory(target, overwrite=overwrite) as tmp:
         step(RUN_YAML, _write_run_yaml)

@@ -97,6 +97,22 @@ def online_stats(out: Path) -> tuple[float, float, float]:
     return float(t[-1] - t[0]), float(np.percentile(u[:n], 95)), float(np.percentile(u[-n:], 95))
 
 
+def online_stats_from_log(log: Path, wall_s: float) -> tuple[float, float, float, float]:
+    """For a replay stopped before it wrote online.csv: (pass time reached / wall, p95 update
+    ms over the first and the last tenth of the keyframes reached, pass time reached), from
+    its per-keyframe progress lines (``t ... s ... update ... ms``)."""
+    t, u = [], []
+    for line in log.read_text(errors="replace").splitlines():
+        m = re.match(r"t\s+([\d.]+) s .* update\s+([\d.]+) ms", line)
+        if m:
+            t.append(float(m.group(1)))
+            u.append(float(m.group(2)))
+    if len(u) < 10:
+        return (float("nan"),) * 4
+    n = len(u) // 10
+    return (t[-1] - t[0]) / wall_s, float(np.percentile(u[:n], 95)), float(np.percentile(u[-n:], 95)), t[-1]
+
+
 def load() -> str:
     return " ".join(f"{x:.1f}" for x in os.getloadavg())
 
@@ -109,7 +125,8 @@ def last_progress(log: Path) -> str:
         return ""
     if any(x.startswith("Command being timed") for x in lines):
         lines = lines[:next(i for i, x in enumerate(lines) if x.startswith("Command being timed"))]
-    lines = [x for x in lines if x and not x.startswith("Command terminated")]
+    lines = [x for x in lines if x and not x.startswith(("Command terminated", "Command exited",
+                                                          "graphmap: error: stopped by"))]
     return lines[-1][:200] if lines else ""
 
 
@@ -204,8 +221,8 @@ def table_from_logs(a) -> int:
                 if "Command being timed" not in text:
                     notes.append(f"{tag} {what}: stopped (no /usr/bin/time report); its last progress line: "
                                  f"`{last_progress(log)}`")
-                    rows.setdefault((L, what), []).append((float("nan"), float("nan"), TIMED_OUT, None,
-                                                           float("nan")))
+                    rows.setdefault((L, what), []).append((a.timeout_s or float("nan"), float("nan"), TIMED_OUT,
+                                                           None, float("nan")))
                     continue
                 wall, rss, _ = timed_report(text)
                 m = re.search(r"Exit status: (\d+)", text)
@@ -216,7 +233,8 @@ def table_from_logs(a) -> int:
                         dur, p95a, p95b = online_stats(a.work / f"online-{tag}")
                         extra = (dur / wall, p95a, p95b)
                     except (OSError, KeyError, ValueError, IndexError):
-                        extra = (float("nan"),) * 3
+                        rtf, p95a, p95b, reached = online_stats_from_log(log, wall)
+                        extra = (rtf, p95a, p95b, reached)
                 if rc:
                     notes.append(f"{tag} {what}: exit status {rc}; its last progress line: `{last_progress(log)}`")
                 rows.setdefault((L, what), []).append((wall, rss, rc, extra, cpu_seconds(log)))
@@ -262,15 +280,17 @@ def write_table(a, rows: dict, loads: dict, notes: list[str]) -> None:
                 continue
             bad = any(x[2] for x in v)
             cpu = float(np.median([x[4] for x in v]))
-            cell = f"{w:.0f} s ({cpu:.0f} s CPU), {r:.2f} GB" + (" (exit != 0)" if bad else "")
+            cell = f"{w:.0f} s ({cpu:.0f} s CPU), {r:.2f} GB" + (" (stopped or failed: see below)" if bad else "")
             if what == "online":
                 ex = [x[3] for x in v]
+                reached = [e[3] for e in ex if len(e) > 3]
                 cell += (f"; {np.median([e[0] for e in ex]):.0f}x real time, p95 update "
-                         f"{np.median([e[1] for e in ex]):.0f} -> {np.median([e[2] for e in ex]):.0f} ms")
+                         f"{np.median([e[1] for e in ex]):.0f} -> {np.median([e[2] for e in ex]):.0f} ms"
+                         + (f" (replay to t = {reached[0]:.0f} s, from its progress lines)" if reached else ""))
             cells.append(cell)
-            per.append((w / L, r / L, cpu / L))
+            per.append((w / L, r / L, cpu / L) if not bad else (np.nan, np.nan, np.nan))
         ratio = (f"{per[-1][0] / per[0][0]:.2f}x ({per[-1][2] / per[0][2]:.2f}x CPU), {per[-1][1] / per[0][1]:.2f}x"
-                 if len(per) > 1 and len(per[0]) > 2 and len(per[-1]) > 2 else "-")
+                 if len(per) > 1 and np.all(np.isfinite(per[0])) and np.all(np.isfinite(per[-1])) else "-")
         lines.append(f"| {what} | " + " | ".join(cells) + f" | {ratio} |")
     lines += ["", "Memory per km includes the interpreter and libraries (~0.15 GB), so the ratio at the "
               "short end is pessimistic for small runs and optimistic for none.", ""]
