@@ -100,8 +100,11 @@ def write_dxf(path: str | Path, cl: Centreline, run: Run, est: TrajectoryEstimat
         sig = cl.sigma_p_n_m
         s_ct = np.sqrt((nrm[:, 0] * sig[:, 0]) ** 2 + (nrm[:, 1] * sig[:, 1]) ** 2)
         for sign in (1.0, -1.0):
-            msp.add_lwpolyline(list(zip(x + sign * BAND_K * s_ct * nrm[:, 0], y + sign * BAND_K * s_ct * nrm[:, 1])),
-                               dxfattribs={"layer": "SIGMA_BAND"})
+            # the points as one array: add_lwpolyline(points) appends them one at a time, and ezdxf
+            # copies the whole array on each append (quadratic: ~4 min of a 3 km run)
+            band = msp.add_lwpolyline([], dxfattribs={"layer": "SIGMA_BAND"})
+            band.lwpoints.set(np.column_stack([x + sign * BAND_K * s_ct * nrm[:, 0],
+                                               y + sign * BAND_K * s_ct * nrm[:, 1], np.zeros((len(x), 3))]))
     verdict = "none" if est.quality is None else est.quality.verdict
     note = (f"{run.config.name} - {est.method} - x,y: {where}; z: "
             f"{'WGS84 ellipsoidal height' if cl.easting_m is not None else 'up'} [m]; verdict {verdict}; "
