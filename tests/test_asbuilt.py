@@ -147,7 +147,12 @@ def test_dxf_and_pdf_read_back(arc, tmp_path):
         assert np.allclose(xyz[:, :2], cl.p_n_m[:, :2], atol=1e-6)
     labels = [e.dxf.text for e in msp if e.dxftype() == "TEXT" and e.dxf.layer == "POINTS"]
     assert {"entry", "exit"} <= set(labels)
-    assert len([e for e in msp if e.dxf.layer == "SIGMA_BAND"]) == 2
+    bands = [np.array(e.get_points("xy")) for e in msp if e.dxf.layer == "SIGMA_BAND"]
+    assert len(bands) == 2 and all(len(b) == len(xyz) for b in bands)
+    half = np.linalg.norm(bands[0] - bands[1], axis=1) / 2  # each band 2 sigma to one side of the line
+    mid = (bands[0] + bands[1]) / 2
+    assert np.allclose(mid, xyz[:, :2], atol=1e-6) and np.all(half > 0)
+    assert half.max() < 2.0 * 2 * np.nanmax(cl.sigma_p_n_m[:, :2]) + 1e-9
     pdf = (out / "asbuilt_sheet.pdf").read_bytes()
     assert len(re.findall(rb"/Type\s*/Page\b(?!s)", pdf)) == 1
     table = (out / "asbuilt_survey.csv").read_text().splitlines()
