@@ -251,7 +251,7 @@ def km_runs(seeds) -> str:
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
         lines.append(f"| {seed} | {dt:.1f} | {rss:.0f} | {np.max(np.hypot(e[:, 0], e[:, 1])):.2f} | "
                      f"{np.max(np.abs(e[:, 2])):.2f} | {z[0]:.2f} / {z[1]:.2f} / {z[2]:.2f} | "
-                     f"{'; '.join(n for n in est.notes if 'LM' in n)} |")
+                     f"{'; '.join(n for n in est.remarks if 'LM' in n)} |")
     return "\n".join(lines) + "\n"
 
 

@@ -216,7 +216,7 @@ def main(argv=None) -> int:
            "time, final within 10 mm of fg-batch.", "",
            f"Max horizontal / height error against truth [m]: fg-isam2 final {_truth_errors(run, est)}, "
            f"heading unknown {_truth_errors(run, est_u)}, fg-batch {_truth_errors(run, batch)}.", "",
-           "Final estimate notes: " + "; ".join(est.notes), ""]
+           "Final estimate remarks: " + "; ".join(est.remarks), ""]
 
     t, e, s, has_exit = _live_error(run, est, lives)
     tu, eu, su, has_exit_u = _live_error(run, est_u, lives_u)
@@ -300,7 +300,7 @@ def main(argv=None) -> int:
                           f"{np.percentile(u[sel], 95):.1f} | {u[sel].max():.1f} |")
         slope = np.polyfit(ch[pull], u[pull], 1)[0] if pull.sum() > 2 else float("nan")
         md += ["", f"Least-squares slope of the update time over the pull: {100 * slope:.2f} ms per 100 m.",
-               "Final estimate notes: " + "; ".join(est.notes), ""] + diag
+               "Final estimate remarks: " + "; ".join(est.remarks), ""] + diag
         fig, axu = plt.subplots(figsize=(9, 4))
         axu.plot(ch[pull], u[pull], ".", ms=2, alpha=0.5, label="update time")
         k = 50

@@ -115,6 +115,29 @@ def hold_samples(t_s: np.ndarray, omega_b: np.ndarray, f_b: np.ndarray, conventi
     return om, np.einsum("nij,nj->ni", half, f)
 
 
+def increment_sigmas_m(dt_s: np.ndarray, o: GraphOptions, cfg, g_m_per_s2: float) -> dict[str, np.ndarray]:
+    """1-sigma of each odometer increment's distance [m], per quantisation model ("state",
+    "none", "white"), for intervals of ``dt_s``: the wheel's jitter (run.yaml
+    velocity_noise, or GraphOptions.odometer_distance_noise_m_per_rts) and, with
+    ``odometer_imu_noise_floor``, the IMU noise of the predicted displacement; "white" adds
+    the quantisation of the two counts (2 x mpp^2 / 12). fg-batch and fg-isam2 both use it."""
+    density = (o.odometer_distance_noise_m_per_rts if o.odometer_distance_noise_m_per_rts is not None
+               else cfg.odometer.velocity_noise_m_per_s * np.sqrt(0.01))
+    var_jitter = density ** 2 * dt_s
+    if o.odometer_imu_noise_floor:
+        # the predicted displacement w integrates the IMU from keyframe i only: accelerometer
+        # white noise twice (q_a^2 T^3 / 3), gyro white noise through the tilt of gravity three
+        # times (g^2 q_g^2 T^5 / 20); 1.2 mm of the 2.4 mm per 1 s interval (thesis IMU)
+        s_imu = o.imu_noise_scale
+        q_a = s_imu * cfg.imu.accel_noise_m_per_s2_rthz
+        q_g = s_imu * cfg.imu.gyro_noise_rad_per_s_rthz * g_m_per_s2
+        var_jitter = var_jitter + q_a ** 2 * dt_s ** 3 / 3.0 + q_g ** 2 * dt_s ** 5 / 20.0
+    mpp = cfg.odometer.metres_per_pulse
+    return {"state": np.sqrt(np.maximum(var_jitter, 1e-12)),
+            "none": np.sqrt(np.maximum(var_jitter, 1e-12)),
+            "white": np.sqrt(var_jitter + mpp ** 2 / 6.0)}
+
+
 def keyframe_indices(t_s: np.ndarray, interval_s: float) -> np.ndarray:
     """IMU sample indices of the keyframes: every round(interval / dt) samples, the last
     sample always one (a remainder under half a step is merged into the last interval)."""
@@ -191,22 +214,7 @@ class GraphBuilder:
         self.distance_m = self.pulses * cfg.odometer.metres_per_pulse
         dts = np.array([p.dt_s for p in self.pre])
         self.mpp = cfg.odometer.metres_per_pulse
-        density = (o.odometer_distance_noise_m_per_rts if o.odometer_distance_noise_m_per_rts is not None
-                   else cfg.odometer.velocity_noise_m_per_s * np.sqrt(0.01))
-        var_jitter = density ** 2 * dts
-        if o.odometer_imu_noise_floor:
-            # the predicted displacement w integrates the IMU from keyframe i only: accelerometer
-            # white noise twice (q_a^2 T^3 / 3), gyro white noise through the tilt of gravity three
-            # times (g^2 q_g^2 T^5 / 20); 1.2 mm of the 2.4 mm per 1 s interval (thesis IMU)
-            s_imu = o.imu_noise_scale
-            q_a = s_imu * cfg.imu.accel_noise_m_per_s2_rthz
-            q_g = s_imu * cfg.imu.gyro_noise_rad_per_s_rthz * float(np.linalg.norm(self.g_n))
-            var_jitter = var_jitter + q_a ** 2 * dts ** 3 / 3.0 + q_g ** 2 * dts ** 5 / 20.0
-        self.distance_sigma_m = {
-            "state": np.sqrt(np.maximum(var_jitter, 1e-12)),
-            "none": np.sqrt(np.maximum(var_jitter, 1e-12)),
-            "white": np.sqrt(var_jitter + self.mpp ** 2 / 6.0),
-        }
+        self.distance_sigma_m = increment_sigmas_m(dts, o, cfg, float(np.linalg.norm(self.g_n)))
         self.nhc_sigma_m = np.maximum(o.nonholonomic_sigma_m_per_s * dts, 1e-6)
 
         # --- GNSS priors ------------------------------------------------------------------

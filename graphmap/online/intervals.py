@@ -32,7 +32,7 @@ import numpy as np
 from graphmap.config import RunConfig
 from graphmap.factors import odometer as odo
 from graphmap.geodesy import LocalFrame
-from graphmap.graph.builder import GnssPrior, GraphBuilder, hold_samples
+from graphmap.graph.builder import GnssPrior, GraphBuilder, hold_samples, increment_sigmas_m
 from graphmap.graph.options import GraphOptions
 from graphmap.online.preint import preintegrate_intervals, rotation_chains
 
@@ -80,8 +80,6 @@ class StreamIntervals(GraphBuilder):
         self.gyro_bias_hat = np.asarray(alignment.gyro_bias_b_rad_per_s, float)
         self.accel_bias_hat = np.zeros(3)
         self.mpp = config.odometer.metres_per_pulse
-        self.density = (o.odometer_distance_noise_m_per_rts if o.odometer_distance_noise_m_per_rts is not None
-                        else config.odometer.velocity_noise_m_per_s * np.sqrt(0.01))
         self.imu_params = self._imu_params()
         # per keyframe
         self.kf_index: list[int] = []
@@ -194,26 +192,11 @@ class StreamIntervals(GraphBuilder):
         pulses = int(count_end - self.counts[-1])
         self.pulses.append(pulses)
         self.distance_m.append(pulses * self.mpp)
-        var_jitter = self._jitter_variance(pre.dt_s)
-        self.distance_sigma_m["state"].append(float(np.sqrt(max(var_jitter, 1e-12))))
-        self.distance_sigma_m["none"].append(float(np.sqrt(max(var_jitter, 1e-12))))
-        self.distance_sigma_m["white"].append(float(np.sqrt(var_jitter + self.mpp ** 2 / 6.0)))
+        sig = increment_sigmas_m(np.array([pre.dt_s]), self.options, self.run.config, float(np.linalg.norm(self.g_n)))
+        for model, s in sig.items():
+            self.distance_sigma_m[model].append(float(s[0]))
         self.nhc_sigma_m.append(max(self.options.nonholonomic_sigma_m_per_s * pre.dt_s, 1e-6))
         self.counts.append(int(count_end))
-
-    def _jitter_variance(self, dt_s: float) -> float:
-        """Variance of an increment's distance besides quantisation (mirrors
-        GraphBuilder.__init__: wheel noise, and the IMU noise floor of the predicted
-        displacement when GraphOptions.odometer_imu_noise_floor is on)."""
-        o = self.options
-        var = self.density ** 2 * dt_s
-        if getattr(o, "odometer_imu_noise_floor", False):
-            s_imu = getattr(o, "imu_noise_scale", 1.0)
-            imu = self.run.config.imu
-            q_a = s_imu * imu.accel_noise_m_per_s2_rthz
-            q_g = s_imu * imu.gyro_noise_rad_per_s_rthz * float(np.linalg.norm(self.g_n))
-            var += q_a ** 2 * dt_s ** 3 / 3.0 + q_g ** 2 * dt_s ** 5 / 20.0
-        return float(var)
 
     def _append_keyframe(self, index: int, t: float, count: int | None = None) -> None:
         self.kf_index.append(int(index))
