@@ -672,6 +672,17 @@ def read_odometer(path: str | Path) -> OdometerData:
     return OdometerData(t_s=c["t"], count=count, count2=count2)
 
 
+def cell_number(path: str | Path, line: int, column: str, text: str) -> float:
+    """One CSV cell as a finite float, or an InputError naming the file, line and column."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise InputError(path, line, f"column {column!r}: non-numeric value {text.strip()!r}") from None
+    if not math.isfinite(v):
+        raise InputError(path, line, f"column {column!r}: value is {'empty or NaN' if v != v else 'not finite'}")
+    return v
+
+
 def read_gnss(path: str | Path, require_ends: bool = True) -> tuple[GnssFix, ...]:
     """gnss.csv -> fixes, in file order. Names must be unique and (``require_ends``)
     include entry and exit."""
@@ -703,13 +714,7 @@ def read_gnss(path: str | Path, require_ends: bool = True) -> tuple[GnssFix, ...
             s = cell[key]
             if optional and s == "":
                 return None
-            try:
-                v = float(s)
-            except ValueError:
-                raise InputError(path, line, f"column {key!r}: non-numeric value {s!r}") from None
-            if not math.isfinite(v):
-                raise InputError(path, line, f"column {key!r}: value is {'empty or NaN' if v != v else 'not finite'}")
-            return v
+            return cell_number(path, line, key, s)
 
         lat, lon, h = num("lat"), num("lon"), num("h")
         if not -90.0 <= lat <= 90.0:

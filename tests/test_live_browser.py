@@ -92,7 +92,7 @@ def _number(driver, element_id: str) -> float | None:
 def test_live_page_chainage_advances_and_slip_alarm_shows(tmp_path):
     _need("chromium", os.path.exists(CHROMIUM))
     _need("chromedriver", os.path.exists(CHROMEDRIVER))
-    webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is in the [test] extra")
+    from selenium import webdriver  # in the [test] extra: missing is a broken install, not a skip
     from selenium.webdriver.chrome.service import Service
 
     profile = tempfile.mkdtemp(prefix="graphmap-chromium-")

@@ -110,6 +110,13 @@ class FollowOptions:
             raise ValueError(f"end_marker must be a file name, not {self.end_marker!r}")
 
 
+def _check_increasing(path: Path, line: int, t: float, times: list[float]) -> None:
+    """A row's time must come after the previous row's (as graphmap.io checks a whole file)."""
+    if times and not t > times[-1]:
+        raise InputError(path, line, f"column 't' must be strictly increasing: {t!r} "
+                                     f"{'repeats' if t == times[-1] else 'goes backwards'} after {times[-1]!r}")
+
+
 class RunFollower:
     """The growing files of one run directory (see the module docstring).
 
@@ -199,10 +206,7 @@ class RunFollower:
         for line, fields in rows:
             c = csv_numbers(self._imu.path, line, fields, self._imu.columns)
             t = c["t"]
-            if self.imu_t and not t > self.imu_t[-1]:
-                raise InputError(self._imu.path, line, f"column 't' must be strictly increasing: {t!r} "
-                                                       f"{'repeats' if t == self.imu_t[-1] else 'goes backwards'} "
-                                                       f"after {self.imu_t[-1]!r}")
+            _check_increasing(self._imu.path, line, t, self.imu_t)
             omega = self._R @ np.array([c["wx"], c["wy"], c["wz"]])
             f = self._R @ np.array([c["fx"], c["fy"], c["fz"]])
             self.imu_t.append(t)
@@ -216,10 +220,7 @@ class RunFollower:
         for line, fields in self._odo.poll(final):
             c = csv_numbers(self._odo.path, line, fields, self._odo.columns)
             t = c["t"]
-            if self.odo_t and not t > self.odo_t[-1]:
-                raise InputError(self._odo.path, line, f"column 't' must be strictly increasing: {t!r} "
-                                                       f"{'repeats' if t == self.odo_t[-1] else 'goes backwards'} "
-                                                       f"after {self.odo_t[-1]!r}")
+            _check_increasing(self._odo.path, line, t, self.odo_t)
             counts = []
             for key in ("count", "count2"):
                 if key not in c:

@@ -6,17 +6,17 @@ newline is kept back until it is complete (or, on ``poll(final=True)``, read as 
 row, as ``graphmap.io.load_run`` does). A file that shrinks or is replaced is an
 ``InputError``. ``csv_numbers`` parses one row's fields into floats with the same messages
 (file, line, column) as ``graphmap.io``. Used by ``graphmap.online.follow.RunFollower``;
-imports nothing of graphmap but its errors.
+imports only graphmap's errors and its CSV cell parser (``graphmap.io.cell_number``).
 """
 
 from __future__ import annotations
 
 import logging
-import math
 import os
 from pathlib import Path
 
 from graphmap.errors import InputError
+from graphmap.io import cell_number
 
 log = logging.getLogger(__name__)
 
@@ -111,13 +111,4 @@ def csv_numbers(path: Path, line: int, fields: list[str], columns: list[str]) ->
         raise InputError(path, line, "empty line (blank lines are not allowed)")
     if len(fields) != len(columns):
         raise InputError(path, line, f"expected {len(columns)} fields, saw {len(fields)}")
-    out = {}
-    for c, s in zip(columns, fields):
-        try:
-            v = float(s)
-        except ValueError:
-            raise InputError(path, line, f"column {c!r}: non-numeric value {s.strip()!r}") from None
-        if not math.isfinite(v):
-            raise InputError(path, line, f"column {c!r}: value is {'empty or NaN' if v != v else 'not finite'}")
-        out[c] = v
-    return out
+    return {c: cell_number(path, line, c, s) for c, s in zip(columns, fields)}
