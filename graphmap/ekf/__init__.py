@@ -23,7 +23,10 @@ for ``method`` in ``METHODS``:
 ``ekf-tc-robust``     ``ekf-tc`` with IGG weights on the odometer speed (Eq. 5.21,
                       k0 = 3.5, k1 = 8); ``RobustWeights`` holds the weight of each update.
 ``ekf-tc-robust-fb``  forward and backward ``ekf-tc-robust`` passes, each using both
-                      pipe-end fixes, fused by a two-filter smoother (``filters.combine``).
+                      pipe-end fixes, fused by a two-filter smoother (``filters.combine``):
+                      this is what the name means with the default options
+                      (``EkfOptions.smoother = "two-filter"``); ``smoother: rts`` makes it
+                      the Rauch-Tung-Striebel smoother of the forward pass instead.
 
 Every variant: coarse alignment from ``graphmap.alignment`` (levelling of the first
 still period, gyro bias from its mean less the Earth rate, heading from the
@@ -101,6 +104,8 @@ def estimate(run: Run, method: str, options: EkfOptions | None = None) -> Trajec
     rts = variant.forward_backward and options.smoother == "rts"
     if variant.forward_backward:
         setup = dataclasses.replace(setup, smoother_record=True, covariance_substeps=not rts)
+    elif options.interval_corrections:
+        setup = dataclasses.replace(setup, smoother_record=True)
     out = filters.run_filter(setup)
     notes = [f"heading seeded from the entry->exit geometry: "
              f"{np.degrees(euler_from_R_nb(align.R_nb)[2]):.2f} deg"]
@@ -132,6 +137,10 @@ def estimate(run: Run, method: str, options: EkfOptions | None = None) -> Trajec
         notes.append("forward-backward: two-filter (Fraser-Potter) fusion of attitude, position, mount "
                      "and odometer scale error (jointly) and velocity")
     else:
+        if options.interval_corrections:
+            out = filters.rts_smooth(out, lag_one=True)
+            notes.append("interval corrections: each odometer / ZUPT correction spread over its update "
+                         "interval (the output lags the data by one interval); GNSS fixes as steps")
         P_pos = filters.position_covariance_at(out, out.t_s)
     runtime = time.perf_counter() - t0
     log.info("%s: %d epochs in %.2f s", method, len(out.t_s), runtime)
@@ -240,14 +249,11 @@ def _forward_backward(run: Run, frame: LocalFrame, align: alignment.Alignment, w
     start, gyro_bias, accel_bias = _backward_start(run, frame, align, windows)
     gnss = tuple(dataclasses.replace(g, t_apply_s=start.t_s if g.name == "exit" else -align.t_s)
                  for g in setup.gnss)
-    backward = filters.run_filter(filters.reverse_setup(setup, start, gyro_bias, accel_bias, gnss))
-    if setup.options.interval_corrections:
-        forward, backward = filters.rts_smooth(forward, lag_one=True), filters.rts_smooth(backward, lag_one=True)
-    anchors = None
-    if setup.options.interval_corrections:  # the fusion at the update epochs, its correction interpolated
-        idx = forward.smoother.index
-        anchors = idx
-    return filters.combine(forward, filters.unreverse_output(backward), anchors=anchors)
+    back_setup = dataclasses.replace(filters.reverse_setup(setup, start, gyro_bias, accel_bias, gnss),
+                                     smoother_record=False)
+    backward = filters.run_filter(back_setup)
+    return filters.combine(forward, filters.unreverse_output(backward),
+                           at_updates=setup.options.interval_corrections)
 
 
 def _backward_start(run: Run, frame: LocalFrame, align: alignment.Alignment,

@@ -13,7 +13,9 @@ The backward pass is the same code on the time-reversed run (``reverse_setup``;
 see ``graphmap.ekf.mechanisation`` for why reversed time is the same
 mechanisation with negated gyro readings, Earth rate and velocity).
 
-Forward-backward combination (``combine``): a two-filter smoother
+Forward-backward combination (``combine``; with ``EkfOptions.interval_corrections``,
+the default, evaluated at the update epochs and carried between them like an RTS
+smoother's error, ``combine(at_updates=True)``): a two-filter smoother
 (Fraser-Potter). At each IMU epoch the forward estimate (entry fix + data
 before t, and the exit fix once reached) and the backward estimate (exit fix +
 data after t, and the entry fix once reached) are fused by their covariances.
@@ -571,14 +573,29 @@ def _covariance_interpolated(out: FilterOutput, t_s: np.ndarray) -> np.ndarray:
 
 
 def combine(forward: FilterOutput, backward: FilterOutput,
-            chunk: int = 20_000, interpolate: bool = True, anchors: np.ndarray | None = None) -> tuple[FilterOutput, np.ndarray]:
+            chunk: int = 20_000, interpolate: bool = True, at_updates: bool = False) -> tuple[FilterOutput, np.ndarray]:
     """Two-filter (Fraser-Potter) fusion of a forward pass and an unreversed backward
     pass at the forward pass's epochs. Where the backward pass has no estimate the
     forward one is kept. Returns the fused output (its final mount and k: the fused
     values with the smallest variance; its covariances: the fused ones at the forward
     pass's covariance epochs) and the fused position covariance at every forward
     epoch (K, 3, 3). Works through the epochs in chunks of ``chunk``, so no (K, n, n)
-    array is ever held (1 km: ~330 000 epochs x 19 x 19 doubles = 1 GB each)."""
+    array is ever held (1 km: ~330 000 epochs x 19 x 19 doubles = 1 GB each).
+
+    ``at_updates=True`` (the forward pass run with ``FilterSetup.smoother_record``): the
+    fusion is evaluated at the forward pass's update epochs only, where each pass's
+    estimate and covariance are its filter's after the epoch's corrections, and the
+    fused error of the forward pass is carried between them as ``rts_smooth`` carries
+    its smoothed error (``_corrected``): from the fused error after epoch k to the fused
+    error before epoch k+1's corrections (the fused error after them plus those
+    corrections), linear for attitude and velocity, cubic Hermite for position with the
+    velocity errors as slopes. The forward pass's own corrections at the epochs are
+    then undone where they are made, and the fused track is continuous: between two
+    epochs it is the forward pass's mechanised track less a smooth error. (Interpolating
+    the fused correction linearly over a pass whose corrections were spread by a
+    cubic of their own left the difference of the two shapes in the track: up to
+    0.14 m in the exit window, where the forward pass's exit fix corrects 1.7 m, and
+    +1.8 % of centreline length on the reference W, seed 1.)"""
     n = forward.P.shape[-1]
     # + mount pitch, heading, scale error (not the quantisation: each pass's own bookkeeping)
     joint = np.concatenate([_JOINT, np.arange(model.N_NAV, min(n, model.N_SCALE))])
@@ -586,7 +603,10 @@ def combine(forward: FilterOutput, backward: FilterOutput,
     t_b = backward.t_s
     idx_c = np.clip(np.searchsorted(t_b, forward.t_s), 0, len(t_b) - 1)
     both_all = np.abs(t_b[idx_c] - forward.t_s) < 1e-6
-    if anchors is not None:  # evaluate the fusion at these samples only, the correction interpolated between
+    if at_updates:  # evaluate the fusion at the update epochs only, the fused error carried between
+        if forward.smoother is None:
+            raise ValueError("combine(at_updates=True) needs a forward pass run with FilterSetup.smoother_record")
+        anchors = np.asarray(forward.smoother.index)
         sel = np.zeros(len(forward.t_s), bool)
         sel[anchors] = True
         both_all &= sel
@@ -633,7 +653,7 @@ def combine(forward: FilterOutput, backward: FilterOutput,
             gain = np.linalg.solve(Pf_g + Pb_g, Pf_g).transpose(0, 2, 1)  # P_f S^-1 (S, P_f symmetric)
             x[:, group] = np.einsum("kij,kj->ki", gain, d[:, group])
             P_s[(slice(None),) + ix] = Pf_g - gain @ Pf_g
-        if anchors is not None:
+        if at_updates:
             x_all[k_f] = x
         else:
             R[k_f] = rotvec_to_matrix(-x[:, ATT]) @ R[k_f]
@@ -656,19 +676,16 @@ def combine(forward: FilterOutput, backward: FilterOutput,
             j = int(np.argmin(var_k))
             if var_k[j] < best_scale[0]:
                 best_scale = (var_k[j], float(forward.scale_hist[i_f[j]] + x[j, SCALE]), float(np.sqrt(var_k[j])))
-    if anchors is not None:
-        ok = np.flatnonzero(~np.isnan(x_all[:, 0]))
+    if at_updates:
+        ok = np.flatnonzero(~np.isnan(x_all[anchors, 0]))  # anchors the backward pass covers
+        e_plus = np.where(np.isnan(x_all[anchors]), 0.0, x_all[anchors])
+        nav = _corrected(forward, anchors, e_plus, _before_corrections(forward.smoother, e_plus))
+        lat, lon, h, v, R = nav['lat_rad'], nav['lon_rad'], nav['h_m'], nav['v_ned_m_per_s'], nav['R_ned_b']
         if len(ok):
-            inside = np.arange(ok[0], ok[-1] + 1)
-            x = np.column_stack([np.interp(inside, ok, x_all[ok, j]) for j in range(9)])
-            P_pos[inside] = np.stack([[np.interp(inside, ok, P_pos[ok, a, b]) for b in range(3)]
+            k_ok = anchors[ok]
+            inside = np.arange(k_ok[0], k_ok[-1] + 1)
+            P_pos[inside] = np.stack([[np.interp(inside, k_ok, P_pos[k_ok, a, b]) for b in range(3)]
                                       for a in range(3)]).transpose(2, 0, 1)
-            r_n, r_e = radii_of_curvature_m(lat[inside])
-            R[inside] = rotvec_to_matrix(-x[:, ATT]) @ R[inside]
-            v[inside] -= x[:, VEL]
-            lat[inside] -= x[:, 6] / (r_n + h[inside])
-            lon[inside] -= x[:, 7] / ((r_e + h[inside]) * np.cos(forward.lat_rad[inside]))
-            h[inside] += x[:, 8]
     fused = FilterOutput(forward.t_s, lat, lon, h, v, R, forward.cov_t_s, P_cov, forward.mount_hist_rad,
                          forward.odo_t_s, forward.odo_weight, forward.odo_standardised_residual,
                          best_mount[1], best_mount[2], forward.gyro_bias_b_rad_per_s,
@@ -697,14 +714,19 @@ def rts_smooth(out: FilterOutput, lag_one: bool = False) -> FilterOutput:
     smoothed covariance at the update epochs (``cov_t_s``) and the smoothed mount and
     odometer scale error (random constants: one value).
 
-    ``lag_one=True``: each interval is smoothed with its own end's corrections only
-    (e_s(k) = 0 after epoch k, e_s^-(k+1) = epoch k+1's corrections; the exit fix's too:
-    kept as a step it adds its whole size to the track's length): the odometer
-    update is the mean speed over the interval, so its correction belongs to the
-    whole interval, not only to the samples after it. The pass's output is then
-    continuous through its updates, its covariances (the filter's, at the
-    covariance epochs) and estimates otherwise the filter's; this is what
-    the forward-backward fusion takes from each pass."""
+    ``lag_one=True``: each interval is smoothed with its own end's interval corrections
+    only (e_s(k) = 0 after epoch k, e_s^-(k+1) = epoch k+1's odometer / ZUPT
+    corrections): the odometer update is the mean speed over the interval, so its
+    correction belongs to the whole interval, not only to the samples after it. A GNSS
+    fix is about its instant and stays a step at its epoch (spread, the exit fix's
+    metres of correction would move the estimate through the still window before it:
+    the same length, and a probe that moves while it stands still). The pass's output
+    is then continuous through its odometer and ZUPT updates, its covariances (the
+    filter's, at the covariance epochs) and estimates otherwise the filter's; this is
+    the output of the causal variants (``EkfOptions.interval_corrections``).
+    Limitation: inside a still interval the spread correction still moves the estimate
+    (a first ZUPT's position correction through the correlations: 0.87 m on ekf-tc,
+    reference W seed 1)."""
     rec = out.smoother
     if rec is not None and lag_one:
         return _lag_one(out, rec)
@@ -777,16 +799,26 @@ def _corrected(out: FilterOutput, idx: np.ndarray, e_plus: np.ndarray, e_minus: 
     return dict(lat_rad=lat, lon_rad=lon, h_m=h, v_ned_m_per_s=v, R_ned_b=R)
 
 
-def _lag_one(out: FilterOutput, rec: SmootherRecord) -> FilterOutput:
-    n = rec.P_plus[0].shape[0]
-    U = len(rec.phi)
-    e_minus = np.zeros((U + 1, n))
-    for k in range(U):
-        e = np.zeros(n)
+def _before_corrections(rec: SmootherRecord, e_plus: np.ndarray, intervals_only: bool = False) -> np.ndarray:
+    """The error before each update epoch's corrections from the error after them:
+    e_minus[k+1] = A e_plus[k+1] + dx through epoch k+1's events in reverse (``_Event``).
+    ``intervals_only``: a GNSS fix (an event about its instant, not the interval) is
+    left where it is made, a step at its epoch."""
+    e_minus = np.zeros_like(e_plus)
+    for k in range(len(rec.phi)):
+        e = e_plus[k + 1]
         for ev in reversed(rec.events[k]):
-            e = (ev.A @ e if ev.A is not None else e) + ev.dx
+            e = ev.A @ e if ev.A is not None else e
+            if ev.interval or not intervals_only:
+                e = e + ev.dx
         e_minus[k + 1] = e
-    return dataclasses.replace(out, **_corrected(out, rec.index, np.zeros((U + 1, n)), e_minus))
+    return e_minus
+
+
+def _lag_one(out: FilterOutput, rec: SmootherRecord) -> FilterOutput:
+    e_plus = np.zeros((len(rec.phi) + 1, rec.P_plus[0].shape[0]))
+    return dataclasses.replace(out, **_corrected(out, rec.index, e_plus,
+                                                 _before_corrections(rec, e_plus, intervals_only=True)))
 
 
 def position_covariance_at(out: FilterOutput, t_s: np.ndarray, backward: bool = False) -> np.ndarray:

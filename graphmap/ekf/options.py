@@ -109,22 +109,31 @@ class EkfOptions:
     pass (the factor graph's quantisation states: ~0.05 %)."""
 
     smoother: str = "two-filter"
-    """What ekf-tc-robust-fb smooths with. "two-filter" (default): the thesis' forward and
-    backward passes fused (Fraser-Potter, ``graphmap.ekf.filters.combine``). "rts": the
+    """What ekf-tc-robust-fb smooths with; ``ekf-tc-robust-fb`` with the defaults is the
+    two-filter smoother. "two-filter" (default): the thesis' forward and backward passes
+    fused (Fraser-Potter, ``graphmap.ekf.filters.combine``). "rts": the
     Rauch-Tung-Striebel smoother of the forward pass (which uses both pipe-end fixes),
     the textbook fixed-interval smoother of a linearised filter
     (``filters.rts_smooth``; it keeps the filter's matrices at the update epochs only).
     The other variants are filters and ignore it."""
 
     interval_corrections: bool = True
-    """ekf-tc-robust-fb (two-filter): each pass's correction at an update epoch is spread
-    over the update interval before the fusion (``filters.rts_smooth(lag_one=True)``),
-    because the odometer update measures the interval's mean speed: the correction is
-    about the whole interval. False: the filter's output as it ran, which holds each
-    correction back until the epoch, so each pass steps at every update (1 s) and the
-    two passes step at the same epochs (both grids are whole seconds from their start
-    windows' ends): the fused height's sawtooth, 1-2 cm per step on the reference W,
-    +1-2 % of centreline length."""
+    """Continuous output through the update epochs. The causal variants (ekf-lc,
+    ekf-lc-scale, ekf-tc, ekf-tc-robust): each odometer or ZUPT correction is spread over
+    the update interval it measured (``filters.rts_smooth(lag_one=True)``: the update is
+    the interval's mean speed, so its correction is about the whole interval; the output
+    lags the data by one interval); a GNSS fix, about its instant, stays a step.
+    ekf-tc-robust-fb (two-filter): the fusion is evaluated at the update epochs, where
+    both passes' estimates and covariances are their filters' after the corrections, and
+    the fused error is carried between epochs like an RTS smoother's
+    (``filters.combine(at_updates=True)``). False: the filters' output as it ran, which
+    holds each correction back until the epoch, so the track steps at every update (1 s;
+    ekf-tc on the reference W: 43 mm at the median epoch), and the two-filter fusion is
+    evaluated at every sample with the covariances interpolated: the fused height's
+    sawtooth, 1-2 cm per step on the reference W. Measured (reference W, seed 1, no slip,
+    centreline length against the 30 m pipe): ekf-tc +17 % (+24 % without: the rest is the
+    unknown odometer scale error and the exit fix's correction, which a causal filter
+    cannot spread), ekf-tc-robust-fb +0.05 % (+2.0 % without)."""
 
     bias_correlation_time_s: float | None = None
     """First-order Gauss-Markov correlation time of both biases. None: run.yaml's
