@@ -5,11 +5,11 @@ reproduction of thesis Table 6.2, and the speed figure.
     python scripts/benchmark_ekf.py --seeds 1 2 3 --out /tmp/ekf.md
     python scripts/benchmark_ekf.py --speed-only
     python scripts/benchmark_ekf.py --smoothness --seeds 1 2 3 4 5 6 7 8 9 10 --jobs 2
-        # issue 17: ekf-tc-robust-fb on both pull styles (configs/thesis_w_pipe.yaml and
-        # configs/thesis_w_pipe_pull2.yaml), slip / no slip: median max horizontal / height at
-        # the rope marks, the sawtooth (RMS of the height error minus its 3 m moving
-        # average along chainage) and the centreline length against the pipe's;
-        # writes sample_runs/benchmarks/ekf_smoothness.md
+        # issue 17: every EKF variant, ekf-tc-robust-fb's RTS option and fg-batch on both
+        # pull styles (configs/thesis_w_pipe.yaml and configs/thesis_w_pipe_pull2.yaml),
+        # slip / no slip: median max horizontal / height at the rope marks, the sawtooth
+        # (RMS of the height error minus its 3 m moving average along chainage) and the
+        # centreline length against the pipe's; writes sample_runs/benchmarks/ekf_smoothness.md
 
 Each seed is simulated from configs/thesis_w_pipe.yaml twice: as configured (wheel
 slip 96-102 s) and with the slip removed (same seed: the same sensor noise). Errors
@@ -158,39 +158,69 @@ def sawtooth_rms_m(run, est, window_m: float = 3.0, step_m: float = 0.05) -> flo
     return float(np.sqrt(np.mean(r**2)))
 
 
+SMOOTH_CASES = tuple((m, {}) for m in ekf.METHODS) + (("ekf-tc-robust-fb", {"smoother": "rts"}), ("fg-batch", {}))
+"""(method, options) of --smoothness: every EKF variant with its defaults (ekf-tc-robust-fb: the
+two-filter smoother), ekf-tc-robust-fb with the RTS smoother beside it, and fg-batch."""
+
+
+def still_chainage_m(run, est) -> float:
+    """Chainage the centreline gains where the probe stands still (the truth moves < 1 mm
+    between the centreline's points): a fix's correction or a wandering still estimate."""
+    from graphmap.evaluate import centreline, truth_trajectory_enu
+    cl = centreline(est)
+    tt, pt = truth_trajectory_enu(run, est.frame)
+    ptr = np.column_stack([np.interp(cl.t_s, tt, pt[:, j]) for j in range(3)])
+    still = np.linalg.norm(np.diff(ptr, axis=0), axis=1) < 1e-3
+    return float(np.diff(cl.chainage_m)[still].sum())
+
+
 def _smooth_job(job):
-    pull, seed, slip, method, opts = job
+    """All SMOOTH_CASES on one simulated pass (pull, seed, slip)."""
+    pull, seed, slip = job
+    from graphmap import graph
     from graphmap.evaluate import centreline
     cfg = load_sim_config(PULLS[pull])
     if not slip:
         cfg = dataclasses.replace(cfg, odometer=dataclasses.replace(cfg.odometer, slips_s=()))
     run = simulate(cfg, seed=seed).forward
-    est = ekf.estimate(run, method, EkfOptions.from_dict(opts))
-    m = metrics(est, run)
-    return job, (m.markers.max_horizontal_m, m.markers.height.max_m, sawtooth_rms_m(run, est),
-                 100.0 * (centreline(est).length_m - m.pipe_length_m) / m.pipe_length_m)
+    out = {}
+    for method, opts in SMOOTH_CASES:
+        est = graph.estimate(run) if method == "fg-batch" else ekf.estimate(run, method, EkfOptions.from_dict(opts))
+        m = metrics(est, run)
+        L = m.pipe_length_m
+        out[(method, str(opts))] = (m.markers.max_horizontal_m, m.markers.height.max_m, sawtooth_rms_m(run, est),
+                                    100.0 * (centreline(est).length_m - L) / L, 100.0 * still_chainage_m(run, est) / L)
+    return job, out
 
 
-def smoothness(seeds: list[int], jobs: int, methods=("ekf-tc-robust-fb",),
-               option_sets=({},)) -> str:
+def smoothness(seeds: list[int], jobs: int) -> str:
     from concurrent.futures import ProcessPoolExecutor
-    work = [(p, s, sl, m, o) for p in PULLS for sl in (False, True) for m in methods for o in option_sets for s in seeds]
+    work = [(p, s, sl) for p in PULLS for sl in (False, True) for s in seeds]
     res: dict = {}
     with ProcessPoolExecutor(jobs) as ex:
-        for job, r in ex.map(_smooth_job, work):
-            res.setdefault((job[0], job[2], job[3], str(job[4])), []).append(r)
-    lines = ["# ekf-tc-robust-fb: accuracy, sawtooth and centreline length (issue 17)", "",
+        for (pull, _, slip), out in ex.map(_smooth_job, work):
+            for (method, opts), r in out.items():
+                res.setdefault((pull, slip, method, opts), []).append(r)
+    lines = ["# EKF family and fg-batch: accuracy, sawtooth and centreline length (issue 17)", "",
              f"Command: `python scripts/benchmark_ekf.py --smoothness --seeds {' '.join(map(str, seeds))} "
-             f"--jobs {jobs}` ({len(seeds)} seeds: the 2 shared cores did not fit 20). Medians over seeds; "
-             "max at the rope marks; sawtooth: RMS of (height error - its 3 m moving average); length: "
-             "centreline(...).length_m against the pipe's. Targets: no slip <= 0.10 / 0.04 m, slip <= 0.15 / "
-             "0.06 m, sawtooth <= 5 mm, length within 0.3 %.", "",
-             "| pull | slip | method | options | max horizontal m | max height m | sawtooth mm | length % |",
-             "|---|---|---|---|---:|---:|---:|---:|"]
+             f"--jobs {jobs}` ({len(seeds)} seeds). Pulls: reference W = configs/thesis_w_pipe.yaml, "
+             "pull 2 = configs/thesis_w_pipe_pull2.yaml, each with its slip and with it removed (same seed). "
+             "Medians over seeds; max at the rope marks; sawtooth: RMS of (height error - its 3 m moving "
+             "average) along the truth's chainage; length: centreline(...).length_m against the pipe's "
+             "(median, and the worst seed's |.|); still: the part of the length gained where the probe "
+             "stands still (the exit fix's correction in a causal filter's output). Targets: no slip <= "
+             "0.10 / 0.04 m, slip <= 0.15 / 0.06 m, sawtooth <= 5 mm, length within 0.3 %. "
+             "ekf-tc-robust-fb with options {} is the default, the two-filter (Fraser-Potter) "
+             "smoother; {'smoother': 'rts'} the Rauch-Tung-Striebel option.", "",
+             "| pull | slip | method | options | max horizontal m | max height m | sawtooth mm | length % "
+             "| worst length % | of it still % |",
+             "|---|---|---|---|---:|---:|---:|---:|---:|---:|"]
     for (pull, slip, method, opts), rs in res.items():
-        a = np.median(np.array(rs), axis=0)
+        r = np.array(rs)
+        a = np.median(r, axis=0)
+        worst = r[np.argmax(np.abs(r[:, 3])), 3]
         lines.append(f"| {pull} | {'yes' if slip else 'no'} | {method} | {opts} | {a[0]:.3f} | {a[1]:.3f} | "
-                     f"{1000 * a[2]:.1f} | {a[3]:+.2f} |")
+                     f"{1000 * a[2]:.1f} | {a[3]:+.2f} | {worst:+.2f} | {a[4]:.2f} |")
     return "\n".join(lines)
 
 
