@@ -180,6 +180,15 @@ fg:
   two_way_max_turn_rad: 0.03490658503988659
   # Compute marginal covariances (sigma_p_n_m, calibration sigmas).
   marginals: true
+  # After the solve, search the heading-drift modes of a pass fixed only at its two ends
+  # (``graphmap.graph.modes``): tracks that meet both fixes with the heading turned by a
+  # + b t (a constant gyro-bias error b), often the solution's bow mirrored about the
+  # chord. The graph is re-solved from each and the lowest cost kept; when another mode
+  # is within 3 in cost (likelihood ratio 20) the verdict says the plan is ambiguous,
+  # and the modes' spread is added to the position sigma. 1 km pipe, seeds 1 and 4, k
+  # known: 54 / 58 m -> 8.1 / 3.0 m (the solve had settled in the mirrored mode). False:
+  # keep the solve's own solution.
+  heading_modes: true
   lm_max_iterations: 50
   lm_lambda_initial: 0.0001
   lm_lambda_factor: 10.0

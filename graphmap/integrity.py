@@ -270,10 +270,11 @@ def calibration_findings(checks, s: IntegritySettings, two_fixes: bool) -> list[
 def assess_graph(graph, values, builder, *, cov_p_n_m2: np.ndarray | None = None,
                  cal_cov: np.ndarray | None = None, marginals_error: str | None = None,
                  stages=(), prepare=None, odometer_weights=None, odometer_residuals=None,
-                 settings: IntegritySettings | None = None) -> Quality:
+                 settings: IntegritySettings | None = None, modes=None) -> Quality:
     """The verdict on a solved graphmap graph. ``builder``: the pass's
     ``graphmap.graph.GraphBuilder`` (its GNSS priors, odometer increments, keyframe times,
-    calibration prior); ``cov_p_n_m2`` (K, 3, 3) and ``cal_cov`` (3, 3): marginals at
+    calibration prior); ``modes``: the heading-drift modes searched
+    (``graphmap.graph.modes.ModeCheck``; an ambiguous plan is a WARN); ``cov_p_n_m2`` (K, 3, 3) and ``cal_cov`` (3, 3): marginals at
     ``values`` (None when not computed; ``marginals_error`` says why they failed);
     ``stages``: the solve's ``SolverStage`` records (one not converged is a FAIL);
     ``odometer_weights``: the robust weight of each distance increment (with
@@ -312,6 +313,14 @@ def assess_graph(graph, values, builder, *, cov_p_n_m2: np.ndarray | None = None
     if dec is not None and dec > s.convergence_rel_decrease:
         converged = False
         findings.append((FAIL, f"not at a minimum: a Gauss-Newton step still lowers the cost by {100 * dec:.1f} %"))
+
+    # --- heading-drift modes: another track that meets both fixes ---------------------------------
+    if modes is not None and modes.ambiguous:
+        shift = float(np.max(np.hypot(*(modes.rival_p_n_m - modes.kept_p_n_m)[:, :2].T)))
+        findings.append((WARN, f"ambiguous plan: another track, up to {shift:.1f} m away, meets both fixes and "
+                               f"fits the data almost as well (cost {modes.cost_gap:.2f} higher; the heading drift "
+                               f"of a gyro-bias error). sigma includes both; a control point or compass heading "
+                               f"mid-pass, or a second pass, tells them apart"))
 
     # --- residuals per factor ----------------------------------------------------------------
     groups: dict[str, list] = {}  # name -> [rows, rejected, chi2, max_abs, worst_t]

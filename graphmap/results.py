@@ -173,6 +173,7 @@ def _stage_lines(s: SolverStage) -> list[str]:
     flag = "" if s.converged or not s.counts_in_verdict else " (not converged)"
     if s.solver == "LM":
         what = (f"{s.factors}, {s.kernel}" if s.name == "pipe factors"
+                else "the final graph from another track that meets both fixes" if s.name.startswith("heading mode")
                 else f"{s.kernel}, quantisation {s.quantisation}")
         lines = [f"{s.name} ({what}): {s.iterations} LM iterations, "
                  f"error {s.error_before:.4g} -> {s.error_after:.4g}{flag}"]

@@ -35,7 +35,7 @@ import numpy as np
 import pandas as pd
 
 from graphmap.evaluate import metrics
-from graphmap.pipeline import METHODS, estimate
+from graphmap.pipeline import METHODS, estimate, load_estimator_config
 from graphmap.rundata import Run
 from graphmap.sim import load_sim_config, simulate
 
@@ -50,8 +50,9 @@ def stated(run: Run, k: float, sigma: float | None) -> Run:
     return dataclasses.replace(run, config=dataclasses.replace(run.config, odometer=od))
 
 
-def one_seed(args: tuple[str, int, tuple[float, ...], tuple[str, ...]]) -> list[dict]:
-    config_spec, seed, offsets, methods = args
+def one_seed(args: tuple[str, int, tuple[float, ...], tuple[str, ...], str | None]) -> list[dict]:
+    config_spec, seed, offsets, methods, estimator_config = args
+    est_cfg = load_estimator_config(estimator_config)
     config_path, _, variant = config_spec.partition(":")
     cfg = dataclasses.replace(load_sim_config(config_path), return_pass=False)
     if variant == "nostops":  # the same pass without its intermediate stops
@@ -75,7 +76,7 @@ def one_seed(args: tuple[str, int, tuple[float, ...], tuple[str, ...]]) -> list[
             row = {"config": name, "seed": seed, "case": case, "method": method,
                    "k_true": k_true, "k_stated": run.config.odometer.scale_error, "sim_s": sim_s, "failed": ""}
             try:
-                est = estimate(run, method)
+                est = estimate(run, method, est_cfg)
             except Exception as exc:  # a failure is a result too
                 rows.append({**row, "failed": repr(exc)})
                 continue
@@ -167,9 +168,11 @@ def main() -> int:
     ap.add_argument("--out", default=str(ROOT / "sample_runs" / "benchmarks"))
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--tag", default="calibration", help="file name stem of the outputs")
+    ap.add_argument("--config", default=None,
+                    help="estimator options file (as graphmap run --config; default: the built-in defaults)")
     args = ap.parse_args()
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    work = [(c, s, tuple(args.offsets), tuple(args.methods)) for c in args.configs for s in seeds]
+    work = [(c, s, tuple(args.offsets), tuple(args.methods), args.config) for c in args.configs for s in seeds]
     t0 = time.perf_counter()
     if args.jobs > 1:
         with ProcessPoolExecutor(args.jobs) as pool:
@@ -184,7 +187,7 @@ def main() -> int:
                     *[str(Path(c).relative_to(ROOT)) if Path(c).is_absolute() and ROOT in Path(c).parents else c
                       for c in args.configs],
                     "--seeds", str(args.seeds), "--offsets", *[f"{o:g}" for o in args.offsets],
-                    "--methods", *args.methods, "--tag", args.tag])
+                    "--methods", *args.methods, "--tag", args.tag] + (["--config", args.config] if args.config else []))
     text = (f"# Self-calibration: {', '.join(Path(c).name for c in args.configs)}\n\n"
             "run.yaml's k = true k - offset (a stale calibration) with the default prior; `oracle`: run.yaml "
             f"states the true k with sigma {ORACLE_SIGMA:g} (k known). Errors along the whole truth trajectory; "

@@ -70,6 +70,27 @@ def test_clean_run_passes(run, clean):
     assert q.line() == "quality: PASS"
 
 
+def test_an_ambiguous_plan_is_a_warning_and_a_clear_one_is_not(run, options):
+    """graphmap.graph.modes: another track meeting both fixes within 3 in cost is a WARN
+    naming how far apart the two are; one 12 higher is not mentioned."""
+    from graphmap.graph.modes import HeadingMode, ModeCheck
+
+    builder = graph.make_builder(run, options)
+    ps = graph.solve_pass_stages(builder, options)
+    X = builder.keys()[0]
+    kept = np.array([ps.values.atPose3(X(k)).translation() for k in range(builder.n_keyframes)])
+    rival = kept + np.array([0.0, 1.5, 0.0]) * np.sin(np.linspace(0.0, np.pi, len(kept)))[:, None]
+
+    def check(gap):
+        mc = ModeCheck(1.0, (HeadingMode(-30.0, 1.0, 1.5, 1.0 + gap),), -1, gap, kept_p_n_m=kept, rival_p_n_m=rival)
+        return integrity.assess_graph(ps.graph, ps.values, builder, stages=ps.stages, modes=mc)
+
+    close = check(1.0)
+    assert close.verdict in ("WARN", "FAIL")
+    assert any(r.startswith("ambiguous plan: another track, up to 1.5 m away") for r in close.reasons)
+    assert not any("ambiguous" in r for r in check(12.0).reasons)
+
+
 def test_verdict_reads_convergence_from_the_solver_stages(run, options):
     """The records, not text: a final stage that did not converge is a FAIL; a warm start
     that did not (its solution only starts the next stage) is not."""

@@ -27,6 +27,7 @@ from graphmap.graph.builder import CAL_KEY, GraphBuilder
 from graphmap.graph import pipefactors as _pipe
 from graphmap.graph.densify import densify
 from graphmap.graph import joint as _joint
+from graphmap.graph import modes as _modes
 from graphmap.graph import solution as _solution
 from graphmap.graph.options import GraphOptions
 from graphmap.graph.ordering import pass_ordering
@@ -68,7 +69,8 @@ def estimate(run: Run, options: GraphOptions | None = None) -> TrajectoryEstimat
     o = options or GraphOptions()
     builder = make_builder(run, o)
     ps = solve_pass_stages(builder, o)
-    return trajectory_from_solution(builder, ps.graph, ps.values, o, ps.notes, t_start, stages=ps.stages)
+    return trajectory_from_solution(builder, ps.graph, ps.values, o, ps.notes, t_start, stages=ps.stages,
+                                    modes=ps.modes)
 
 
 @dataclass(frozen=True)
@@ -81,12 +83,14 @@ class PassSolution:
     stages: tuple[SolverStage, ...]
     notes: tuple[str, ...]
     pipe: _pipe.PipeFactors | None
+    modes: _modes.ModeCheck | None = None  # the heading-drift modes searched (GraphOptions.heading_modes)
 
 
 def solve_pass_stages(builder: GraphBuilder, o: GraphOptions) -> PassSolution:
     """The staged solve of one pass: the warm-start stages, the final stage started from
     them (quantisation states guessed from the last), then the pipe factors (straight
-    sections, joints, chainage control points) when enabled."""
+    sections, joints, chainage control points) when enabled, then the heading-drift modes
+    of a pass fixed at its two ends (``graphmap.graph.modes``), the lowest cost kept."""
     lm = o.lm_settings(builder.n_keyframes)
     stages: list[SolverStage] = []
     values = None
@@ -114,7 +118,16 @@ def solve_pass_stages(builder: GraphBuilder, o: GraphOptions) -> PassSolution:
         graph, sol, pipe_stages, pf = _pipe.refine(builder, graph, sol, o, CAL_KEY)
         stages.extend(pipe_stages)
         notes = pf.notes
-    return PassSolution(graph, sol, tuple(stages), tuple(notes), pf)
+    mode_check = None
+    if o.heading_modes:
+        sol, mode_check, mode_stages = _modes.resolve_modes(builder, graph, sol, lm, CAL_KEY, _pipe.keys_of(builder),
+                                                            lambda v: pass_ordering(builder, v, CAL_KEY))
+        if mode_check.kept < 0:  # the solve's own solution stays the final stage's
+            stages[-1:-1] = mode_stages
+        else:
+            stages.extend(mode_stages)
+        notes = tuple(notes) + (mode_check.note,)
+    return PassSolution(graph, sol, tuple(stages), tuple(notes), pf, mode_check)
 
 
 def solve_pass(builder: GraphBuilder, o: GraphOptions):
@@ -126,14 +139,16 @@ def solve_pass(builder: GraphBuilder, o: GraphOptions):
 
 def trajectory_from_solution(builder: GraphBuilder, graph, sol, o: GraphOptions, notes,
                              t_start: float, method: str = METHOD, prepare=None,
-                             stages: tuple[SolverStage, ...] = ()) -> TrajectoryEstimate:
+                             stages: tuple[SolverStage, ...] = (),
+                             modes: _modes.ModeCheck | None = None) -> TrajectoryEstimate:
     """The TrajectoryEstimate of ``builder``'s pass in a solved graph: keyframe states,
     position marginals, calibration, robust weights, densified to the output interval
     with the IMU. ``t_start`` (perf_counter) dates the runtime. ``prepare``: of every
     builder in ``graph`` (default ``builder.prepare``; see ``graphmap.solvers.lm``).
     ``stages``: the solve's records (the verdict reads their convergence; the last, if it is
     the whole solve's, gets the count of down-weighted odometer increments); ``notes``: the
-    other remarks."""
+    other remarks; ``modes``: the heading-drift modes searched (their spread is added to
+    the position covariance, ``graphmap.graph.modes.ModeCheck.covariance_n_m2``)."""
     Xk = _pipe.keys_of(builder)[0]
     K = builder.n_keyframes
     st = _solution.keyframe_states(builder, sol, CAL_KEY)
@@ -151,6 +166,8 @@ def trajectory_from_solution(builder: GraphBuilder, graph, sol, o: GraphOptions,
                 m, marginals_error = None, "non-finite covariances"
         except RuntimeError as exc:  # no sigma rather than nan: the verdict says why
             marginals_error = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        if m is not None and modes is not None:
+            m = _modes.with_mode_spread(m, modes)
         if m is not None:
             sigma_kf = np.sqrt(np.maximum(np.diagonal(m.cov_p_n_m2, axis1=1, axis2=2), 0.0))
             cal_sigma = tuple(float(s) for s in np.sqrt(np.diag(m.cov_other[CAL_KEY])))
@@ -160,7 +177,7 @@ def trajectory_from_solution(builder: GraphBuilder, graph, sol, o: GraphOptions,
     r, w = ow.residuals, ow.weights.weight
     quality = assess_graph(graph, sol, builder, cov_p_n_m2=None if m is None else m.cov_p_n_m2,
                            cal_cov=None if m is None else m.cov_other[CAL_KEY], marginals_error=marginals_error,
-                           stages=stages, prepare=prepare or builder.prepare, odometer_weights=w,
+                           stages=stages, prepare=prepare or builder.prepare, odometer_weights=w, modes=modes,
                            odometer_residuals=r)
     if stages and not stages[-1].scope:
         stages = _solution.with_downweighted(stages, ow)

@@ -209,6 +209,15 @@ class GraphOptions:
     # --- uncertainty and solver ---------------------------------------------------------
     marginals: bool = True
     """Compute marginal covariances (sigma_p_n_m, calibration sigmas)."""
+    heading_modes: bool = True
+    """After the solve, search the heading-drift modes of a pass fixed only at its two
+    ends (``graphmap.graph.modes``): tracks that meet both fixes with the heading turned
+    by a + b t (a constant gyro-bias error b), often the solution's bow mirrored about
+    the chord. The graph is re-solved from each and the lowest cost kept; when another
+    mode is within 3 in cost (likelihood ratio 20) the verdict says the plan is
+    ambiguous, and the modes' spread is added to the position sigma. 1 km pipe, seeds 1
+    and 4, k known: 54 / 58 m -> 8.1 / 3.0 m (the solve had settled in the mirrored
+    mode). False: keep the solve's own solution."""
     lm_max_iterations: int = 50
     lm_lambda_initial: float = 1e-4
     lm_lambda_factor: float = 10.0
