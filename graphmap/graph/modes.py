@@ -203,14 +203,17 @@ def turned_values(builder, sol: gtsam.Values, keys, b_rad_per_s: float, a_rad: f
 
 
 def resolve_modes(builder, graph: gtsam.NonlinearFactorGraph, sol: gtsam.Values, settings: LMSettings,
-                  cal_key: int, keys, ordering_of) -> tuple[gtsam.Values, ModeCheck, tuple[SolverStage, ...]]:
+                  cal_key: int, keys, ordering_of, prepare=None) -> tuple[gtsam.Values, ModeCheck, tuple[SolverStage, ...]]:
     """Search the heading-drift modes of ``sol`` (a solution of ``graph``), re-solve
     ``graph`` from each and keep the lowest cost. ``keys``: the builder's (X, V, B) key
-    functions; ``ordering_of(values)``: the elimination ordering. Returns the kept
+    functions; ``ordering_of(values)``: the elimination ordering; ``prepare``: called before
+    the graph is evaluated at a Values (default ``builder.prepare``). Returns the kept
     values, the record and the re-solves' solver stages. A pass without both end fixes
     (or whose entry is not before its exit) has no modes to search."""
+    prepare = prepare or builder.prepare
+
     def cost(values: gtsam.Values) -> float:
-        builder.prepare(values)
+        prepare(values)
         return float(graph.error(values))
 
     own = cost(sol)
@@ -228,7 +231,7 @@ def resolve_modes(builder, graph: gtsam.NonlinearFactorGraph, sol: gtsam.Values,
     modes, results = [], []
     for i, (b, a) in enumerate(find_modes(p, builder.t_kf_s, s0, s1)):
         start, shift = turned_values(builder, sol, keys, b, a, s0)
-        res = optimize(graph, start, settings, prepare=builder.prepare, ordering=ordering_of(start),
+        res = optimize(graph, start, settings, prepare=prepare, ordering=ordering_of(start),
                        last_keys=[cal_key], name=f"LM heading mode {i + 1}")
         results.append(res)
         separation = float(np.max(np.hypot(*(positions(res.values) - p)[:, :2].T)))

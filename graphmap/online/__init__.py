@@ -175,11 +175,13 @@ def format_progress(live: LiveEstimate) -> str:
 def _with_quality(sm: OnlineSmoother, est: TrajectoryEstimate) -> TrajectoryEstimate:
     """The final estimate with fg-batch's verdict (``graphmap.integrity.assess_graph``) on
     the smoother's final graph (its live factors, the batch-equivalent graph after the
-    final relinearisation) and solution; the marginals are computed again for it."""
+    final relinearisation) and final solution (with the heading-drift modes searched);
+    the marginals are computed again for it, the modes' spread added."""
     from dataclasses import replace
 
     import gtsam
 
+    from graphmap.graph import modes as _modes
     from graphmap.graph.builder import CAL_KEY
     from graphmap.integrity import assess_graph
     from graphmap.solvers.marginals import position_marginals
@@ -188,17 +190,19 @@ def _with_quality(sm: OnlineSmoother, est: TrajectoryEstimate) -> TrajectoryEsti
     graph = gtsam.NonlinearFactorGraph()
     for f in sm.session.live_factors():
         graph.add(f)
-    sol = sm.session.isam.calculateBestEstimate()
+    sol = sm.final_values if sm.final_values is not None else sm.session.isam.calculateBestEstimate()
     X = b.keys()[0]
     cov = cal = err = None
     try:
         m = position_marginals(graph, sol, [X(k) for k in range(b.n_keyframes)], [CAL_KEY])
+        if sm.final_modes is not None:
+            m = _modes.with_mode_spread(m, sm.final_modes)
         cov, cal = m.cov_p_n_m2, m.cov_other[CAL_KEY]
     except RuntimeError as exc:
         err = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
     weights = est.robust_weights.weight if est.robust_weights is not None else None
     q = assess_graph(graph, sol, b, cov_p_n_m2=cov, cal_cov=cal, marginals_error=err, stages=est.stages,
-                     prepare=lambda values: None, odometer_weights=weights)
+                     prepare=lambda values: None, odometer_weights=weights, modes=sm.final_modes)
     return replace(est, quality=q)
 
 

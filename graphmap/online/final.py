@@ -19,9 +19,11 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import X
 
+from graphmap.graph import modes as _modes
 from graphmap.graph import pipefactors
 from graphmap.graph.builder import CAL_KEY
 from graphmap.graph.densify import densify
+from graphmap.graph.ordering import pass_ordering
 from graphmap.graph.solution import keyframe_states, odometer_calibration, odometer_weights, with_downweighted
 from graphmap.results import SolverStage, TrajectoryEstimate
 from graphmap.solvers.marginals import position_marginals
@@ -101,16 +103,26 @@ def final_estimate(sm) -> TrajectoryEstimate:
             stages.append(relinearise_all(s, o, K, "pipe factors", factors=pf.graph.size(),
                                           warm_start=i < len(pipe_stages) - 1))
     sol = s.isam.calculateBestEstimate()  # full back-substitution (no wildfire)
+    graph = gtsam.NonlinearFactorGraph()
+    for f in s.live_factors():
+        graph.add(f)
+    go = sm.graph_options
+    mode_check = None
+    if go.heading_modes:  # fg-batch's search (graphmap.graph.modes), by LM on the same factors
+        sol, mode_check, mode_stages = _modes.resolve_modes(
+            b, graph, sol, go.lm_settings(K), CAL_KEY, b.keys()[:3], lambda v: pass_ordering(b, v, CAL_KEY),
+            prepare=lambda values: None)
+        stages.extend(mode_stages)
+        notes.append(mode_check.note)
+    sm.final_values, sm.final_modes = sol, mode_check
     st = keyframe_states(b, sol)
     sigma_kf, cal_sigma = None, (None, None, None)
     if o.final_marginals:
-        graph = gtsam.NonlinearFactorGraph()
-        for f in s.live_factors():
-            graph.add(f)
         m = position_marginals(graph, sol, [X(k) for k in range(K)], [CAL_KEY])
+        if mode_check is not None:
+            m = _modes.with_mode_spread(m, mode_check)
         sigma_kf = np.sqrt(np.maximum(np.diagonal(m.cov_p_n_m2, axis1=1, axis2=2), 0.0))
         cal_sigma = tuple(float(x) for x in np.sqrt(np.diag(m.cov_other[CAL_KEY])))
-    go = sm.graph_options
     ow = odometer_weights(b, sol, go.odometer_kernel, go.odometer_kernel_threshold)
     missing = [name for name in ("entry", "exit") if name not in sm.fixes.in_graph]
     if missing:

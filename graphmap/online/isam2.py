@@ -127,6 +127,9 @@ class OnlineSmoother:
         self._misfit: list[float] = []
         self._finished = False
         self._final: TrajectoryEstimate | None = None
+        # the final estimate's solution and heading-drift modes (graphmap.online.final)
+        self.final_values: gtsam.Values | None = None
+        self.final_modes = None
 
     # --- measurements --------------------------------------------------------------------
     def add_imu(self, t_s: float, omega_b_rad_per_s, f_b_m_per_s2) -> LiveEstimate | None:
