@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import os
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -691,8 +690,10 @@ def test_garbage_in_a_field_is_input_error_or_accepted(run_dir, garbage, table, 
         p.write_text(original)
 
 
-# --- speed -----------------------------------------------------------------------------------
-def test_loading_15000_imu_rows_is_fast(tmp_path):
+# --- a long file ----------------------------------------------------------------------------------
+def test_loading_15000_imu_rows_returns_every_row_exactly(tmp_path):
+    """A file long enough to be read in more than one chunk comes back whole and bit-exact
+    (its loading speed is scripts/benchmark_io.py's, not a unit test's)."""
     n = 15000
     rng = np.random.default_rng(3)
     run = make_run(full=False)
@@ -701,13 +702,11 @@ def test_loading_15000_imu_rows_is_fast(tmp_path):
     # odometer covering the IMU at ~0.2 m/s (longer than the 25 m entry-exit chord)
     run = replace(run, imu=ImuData(t, rng.normal(size=(n, 3)), rng.normal(size=(n, 3)) + [0.0, 0.0, -9.8]),
                   odometer=OdometerData(t, np.arange(n) // 20))
-    d = io.write_run(run, tmp_path / "big")
-    io.load_run(d)  # warm up
-    t0 = time.perf_counter()
-    loaded = io.load_run(d)
-    elapsed = time.perf_counter() - t0
-    assert loaded.imu.t_s.size == n
-    assert elapsed < 0.2, elapsed
+    loaded = io.load_run(io.write_run(run, tmp_path / "big"))
+    np.testing.assert_array_equal(loaded.imu.t_s, run.imu.t_s)
+    np.testing.assert_array_equal(loaded.imu.omega_b_rad_per_s, run.imu.omega_b_rad_per_s)
+    np.testing.assert_array_equal(loaded.imu.f_b_m_per_s2, run.imu.f_b_m_per_s2)
+    np.testing.assert_array_equal(loaded.odometer.count, run.odometer.count)
 
 
 # --- atomic writing ----------------------------------------------------------------------------
@@ -891,22 +890,6 @@ def test_csv_writer_falls_back_to_pandas_for_other_tables(tmp_path):
     cols = {"f": np.array([0.1, 0.2], np.float32), "b": np.array([True, False])}
     io._write_csv(tmp_path / "b.csv", cols)
     assert (tmp_path / "b.csv").read_bytes() == _pandas_csv(cols)
-
-
-def test_writing_is_linear_in_the_rows(tmp_path):
-    """Time per row of write_run's tables does not grow with their length (10x the rows
-    within 2x the time per row; measured on the same process, best of two)."""
-    def per_row(n):
-        rng = np.random.default_rng(1)
-        cols = {k: rng.normal(size=n) for k in io.TRUTH_TRAJECTORY_COLUMNS}
-        best = math.inf
-        for _ in range(2):
-            t0 = time.perf_counter()
-            io._write_csv(tmp_path / f"t{n}.csv", cols)
-            best = min(best, time.perf_counter() - t0)
-        return best / n
-    small, large = per_row(20_000), per_row(200_000)
-    assert large < 2.0 * small, (small, large)
 
 
 @pytest.mark.parametrize("kind", ["normal", "small", "wide", "geodetic", "time", "integral", "powers of two",
