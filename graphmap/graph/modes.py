@@ -42,8 +42,10 @@ from graphmap.units import DEG_PER_H_TO_RAD_PER_S
 MAX_BIAS_ERROR_DEG_PER_H = 300.0
 # at most this many modes are re-solved, those of smallest |b| (the most plausible)
 MAX_MODES = 3
-# the grid step of b: the heading at the exit moves by at most this between grid points
+# the grid step of b: the heading at the exit moves by at most this between grid points,
+# on at most MAX_GRID points (the search's cost: MAX_GRID x keyframes)
 GRID_STEP_RAD = np.radians(0.25)
+MAX_GRID = 4001
 # a re-solve that ends within max(SAME_MODE_M, SAME_MODE_FRACTION x its start's shift) of
 # the solve's own solution went back to it: not another mode
 SAME_MODE_M = 0.02
@@ -143,31 +145,36 @@ def find_modes(p_n_m: np.ndarray, t_kf_s: np.ndarray, s0: int, s1: int,
     if T <= 0.0 or not np.any(z):
         return []
     chord0 = np.sum(z)
-    step = GRID_STEP_RAD / T
-    n = int(np.ceil(max_bias_error_rad_per_s / step))
-    b = np.arange(-n, n + 1) * step
+    n = min(int(np.ceil(max_bias_error_rad_per_s * T / GRID_STEP_RAD)), (MAX_GRID - 1) // 2)
+    b = np.linspace(-max_bias_error_rad_per_s, max_bias_error_rad_per_s, 2 * n + 1)
 
     def mismatch(bb: np.ndarray) -> np.ndarray:
         return np.abs(np.exp(1j * np.outer(bb, tau)) @ z) - abs(chord0)
 
-    m = mismatch(b)
+    # on the grid by recurrence: e^(i b_j tau) = e^(i b_0 tau) (e^(i db tau))^j, one product per point
+    w, dw = np.exp(1j * b[0] * tau), np.exp(1j * (b[1] - b[0]) * tau) if len(b) > 1 else 1.0
+    m = np.empty(len(b))
+    for j in range(len(b)):
+        m[j] = abs(np.sum(w * z)) - abs(chord0)
+        w *= dw
     m[n] = 0.0
+    # sign changes of the mismatch, nearest b = 0 first (the most plausible); the solve's own root apart
+    brackets = [j for j in range(len(b) - 1) if j != n and j + 1 != n and (m[j] == 0.0 or m[j] * m[j + 1] < 0.0)]
+    brackets = sorted(brackets, key=lambda j: abs(b[j] + b[j + 1]))[:MAX_MODES]
     modes = []
-    for j in range(len(b) - 1):
-        if j == n or j + 1 == n:
-            continue  # the solve's own root
-        if m[j] == 0.0 or m[j] * m[j + 1] < 0.0:
-            lo, hi = b[j], b[j + 1]
-            for _ in range(40):  # bisection on the sign change
-                mid = 0.5 * (lo + hi)
-                if mismatch(np.array([lo]))[0] * mismatch(np.array([mid]))[0] <= 0.0:
-                    hi = mid
-                else:
-                    lo = mid
-            root = 0.5 * (lo + hi)
-            chord = np.sum(np.exp(1j * root * tau) * z)
-            modes.append((float(root), float(np.angle(chord0 / chord))))
-    return sorted(modes, key=lambda m: abs(m[0]))[:MAX_MODES]
+    for j in brackets:
+        lo, hi, m_lo = b[j], b[j + 1], m[j]
+        for _ in range(40):  # bisection
+            mid = 0.5 * (lo + hi)
+            m_mid = mismatch(np.array([mid]))[0]
+            if m_lo * m_mid <= 0.0:
+                hi = mid
+            else:
+                lo, m_lo = mid, m_mid
+        root = 0.5 * (lo + hi)
+        chord = np.sum(np.exp(1j * root * tau) * z)
+        modes.append((float(root), float(np.angle(chord0 / chord))))
+    return modes
 
 
 def turned_values(builder, sol: gtsam.Values, keys, b_rad_per_s: float, a_rad: float,
