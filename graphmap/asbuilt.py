@@ -54,6 +54,7 @@ from graphmap.rundata import GroundSurface, Run
 
 CURVATURE_STEP_M = 0.25  # spacing of the curvature stations along chainage
 Z95_ONE_SIDED = 1.645  # a violation is significant when (value - limit) / sigma exceeds this
+STILL_SPEED_M_PER_S = 0.01  # a centreline segment slower than this spans a still period (chainage_times)
 SURFACE_MAX_OFFSET_M = 2.0  # ground points further than this from the route in plan are not used
 SURFACE_MAX_GAP_M = 10.0  # no ground is interpolated across a larger gap between two points
 NOT_AVAILABLE = ("not available: {method} has no joint posterior of neighbouring positions (the per-point "
@@ -191,6 +192,25 @@ def _curvature_sigma(joint: JointPositionCovariance, t_pts: np.ndarray, grad: np
     return np.where(ok, np.sqrt(np.maximum(var, 0.0)), np.nan)
 
 
+def chainage_times(cl: Centreline, s_m: np.ndarray) -> np.ndarray:
+    """The time the centreline passed chainage ``s_m``, for the keyframes of its sigma.
+
+    A still period is one segment of the decimated centreline, from the instant the probe
+    stopped to the one it had moved ``evaluate.MIN_STEP_M`` on; a point on it takes the
+    segment's end, when the probe left, not the time-linear instant inside the stop. The
+    position is the same either way; the keyframes are not: the entry's 30 s still start
+    put the first station's first point 30 keyframes before the others, past the joint
+    covariance's band (no sigma there). ``graph.joint.band_for_span`` already brackets a
+    still chainage by the last still keyframe."""
+    c, t = cl.chainage_m, cl.t_s
+    out = np.interp(s_m, c, t)
+    if len(c) < 2:
+        return out
+    slow = np.diff(c) < STILL_SPEED_M_PER_S * np.diff(t)
+    j = np.clip(np.searchsorted(c, s_m, side="left") - 1, 0, len(c) - 2)
+    return np.where(slow[j], t[j + 1], out)
+
+
 def bend_profile(cl: Centreline, est: TrajectoryEstimate, pipe: PipeConfig) -> BendProfile:
     span = pipe.curvature_span_m
     s = curvature_stations(cl.length_m, span)
@@ -199,7 +219,7 @@ def bend_profile(cl: Centreline, est: TrajectoryEstimate, pipe: PipeConfig) -> B
     joint = est.joint_position_cov
     if joint is None:
         return BendProfile(span, s, kappa, None, pipe.outer_diameter_m, NOT_AVAILABLE.format(method=est.method))
-    t_pts = np.column_stack([np.interp(s + d, cl.chainage_m, cl.t_s) for d in (-0.5 * span, 0.0, 0.5 * span)]) \
+    t_pts = np.column_stack([chainage_times(cl, s + d) for d in (-0.5 * span, 0.0, 0.5 * span)]) \
         if len(s) else np.zeros((0, 3))
     sig = _curvature_sigma(joint, t_pts, _menger_gradient(P)) if len(s) else np.zeros(0)
     return BendProfile(span, s, kappa, sig, pipe.outer_diameter_m, "joint posterior")

@@ -65,6 +65,22 @@ def test_arc_radius_within_sigma(arc):
     assert np.sqrt(np.nanmean(zz ** 2)) < 2.0
 
 
+def test_sigma_at_every_station_after_a_still_start(arc):
+    # the 10 s still at the entry is one segment of the decimated centreline: the first
+    # station's first point (chainage 0) lies on it and had the time the still began,
+    # 10+ keyframes before the span's others, past the joint covariance's band: no sigma
+    run, est = arc
+    cl = centreline(est, None)
+    b = A.bend_profile(cl, est, run.config.pipe)
+    assert np.all(np.isfinite(b.sigma_curvature_per_m))
+    assert A.chainage_times(cl, np.array([0.0]))[0] - cl.t_s[0] > 9.5  # when the probe left the entry
+    mid = np.interp(1.0, cl.chainage_m, cl.t_s)
+    assert A.chainage_times(cl, np.array([1.0]))[0] == pytest.approx(mid)  # moving: unchanged
+    tc = truth_centreline_enu(run, cl.frame)
+    kt = A.menger_curvature(*np.moveaxis(A.span_points(tc[0], tc[1], b.chainage_m[:1], b.span_m), 1, 0))
+    assert abs(b.curvature_per_m[0] - kt[0]) < 3.0 * b.sigma_curvature_per_m[0]  # and consistent there
+
+
 def test_straight_pipe_no_violation():
     run, est = _run_and_estimate("straight", ["{length_m: 20}"])
     run = dataclasses.replace(run, config=dataclasses.replace(

@@ -54,6 +54,7 @@ estimators:
     two_way_gate_m: 0.3
     two_way_max_turn_rad: 0.03490658503988659
     marginals: true
+    heading_modes: true
     lm_max_iterations: 50
     lm_lambda_initial: 0.0001
     lm_lambda_factor: 10.0
