@@ -273,12 +273,13 @@ def assess_graph(graph, values, builder, *, cov_p_n_m2: np.ndarray | None = None
                  settings: IntegritySettings | None = None, modes=None) -> Quality:
     """The verdict on a solved graphmap graph. ``builder``: the pass's
     ``graphmap.graph.GraphBuilder`` (its GNSS priors, odometer increments, keyframe times,
-    calibration prior); ``modes``: the heading-drift modes searched
-    (``graphmap.graph.modes.ModeCheck``; an ambiguous plan is a WARN); ``cov_p_n_m2`` (K, 3, 3) and ``cal_cov`` (3, 3): marginals at
+    calibration prior); ``cov_p_n_m2`` (K, 3, 3) and ``cal_cov`` (3, 3): marginals at
     ``values`` (None when not computed; ``marginals_error`` says why they failed);
     ``stages``: the solve's ``SolverStage`` records (one not converged is a FAIL);
     ``odometer_weights``: the robust weight of each distance increment (with
-    ``odometer_residuals``, their whitened residuals; default ``builder.distance_residuals``)."""
+    ``odometer_residuals``, their whitened residuals; default ``builder.distance_residuals``);
+    ``modes``: the heading-drift modes searched (``graphmap.graph.modes.ModeCheck``; an
+    ambiguous plan is a WARN)."""
     import gtsam
 
     s = settings or IntegritySettings()

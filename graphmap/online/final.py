@@ -7,8 +7,10 @@ variable relinearised (``relinearise_all``: each rebuilds iSAM2 at the estimate)
 fg-batch's factors (``StreamingBuilder.batch_factor``: one calibration C), then
 fg-batch's pipe-factor stages (``graphmap.graph.pipefactors.staged_pipe_factors``, the
 same list fg-batch's ``refine`` solves, here each an iSAM2 update and relinearisation).
-The solution is read off as fg-batch reads it (``graphmap.graph.solution``) and
-densified at the IMU rate (``graphmap.graph.densify``).
+Then fg-batch's heading-drift mode search (``graphmap.graph.modes``: LM on the live
+factors from each other track that meets both fixes, the lowest cost kept; the kept
+solution is ``sm.final_values``). The solution is read off as fg-batch reads it
+(``graphmap.graph.solution``) and densified at the IMU rate (``graphmap.graph.densify``).
 """
 
 from __future__ import annotations
@@ -112,7 +114,10 @@ def final_estimate(sm) -> TrajectoryEstimate:
         sol, mode_check, mode_stages = _modes.resolve_modes(
             b, graph, sol, go.lm_settings(K), CAL_KEY, b.keys()[:3], lambda v: pass_ordering(b, v, CAL_KEY),
             prepare=lambda values: None)
-        stages.extend(mode_stages)
+        if mode_check.kept < 0:  # iSAM2's solution stays the last stage's, as in fg-batch
+            stages[-1:-1] = mode_stages
+        else:
+            stages.extend(mode_stages)
         notes.append(mode_check.note)
     sm.final_values, sm.final_modes = sol, mode_check
     st = keyframe_states(b, sol)
