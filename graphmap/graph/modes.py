@@ -10,7 +10,9 @@ first one's bow mirrored about the chord. On the 1 km pipe (configs/pipe_1km.yam
 seeds 1 and 4, k known) fg-batch settled in such a mode: a 39 deg/h bias error, the
 heading 10 deg off at the entry and -12 deg at the exit, the track 54-58 m from the
 truth with a reported sigma of 5-9 m. Started from the truth, the same graph's
-minimum was 3.4 m from it and about 8 lower in cost (IMU factors and pulse priors).
+minimum was 3.4 m from it (seed 4); re-solved from the mirrored track, the truth-side
+minimum was 2.2 (seed 4) and 0.4 (seed 1) lower in cost: the data barely tell them
+apart (sample_runs/benchmarks/heading_modes.md).
 
 So after the solve, the modes are searched for: the roots of
 ``|chord(b)| - |chord(0)|`` over the plausible range of b, each turned onto the
