@@ -180,6 +180,15 @@ fg:
   two_way_max_turn_rad: 0.03490658503988659
   # Compute marginal covariances (sigma_p_n_m, calibration sigmas).
   marginals: true
+  # After the solve, search the heading-drift modes of a pass fixed only at its two ends
+  # (``graphmap.graph.modes``): tracks that meet both fixes with the heading turned by a
+  # + b t (a constant gyro-bias error b), often the solution's bow mirrored about the
+  # chord. The graph is re-solved from each and the lowest cost kept; when another mode
+  # is within 3 in cost (likelihood ratio 20) the verdict says the plan is ambiguous,
+  # and the modes' spread is added to the position sigma. 1 km pipe, seeds 1 and 4, k
+  # known: 54 / 58 m -> 8.1 / 3.0 m (the solve had settled in the mirrored mode). False:
+  # keep the solve's own solution.
+  heading_modes: true
   lm_max_iterations: 50
   lm_lambda_initial: 0.0001
   lm_lambda_factor: 10.0
@@ -386,21 +395,30 @@ ekf:
   # pull, and their linear fusion leaves part of it (measured, thesis W seed 5, run.yaml
   # k 4 % low: 0.129 m max horizontal against 0.092 m with k exact).
   scale_error_restart: true
-  # What ekf-tc-robust-fb smooths with. "two-filter" (default): the thesis' forward and
-  # backward passes fused (Fraser-Potter, ``graphmap.ekf.filters.combine``). "rts": the
-  # Rauch-Tung-Striebel smoother of the forward pass (which uses both pipe-end fixes),
-  # the textbook fixed-interval smoother of a linearised filter (``filters.rts_smooth``;
-  # it keeps the filter's matrices at the update epochs only). The other variants are
-  # filters and ignore it.
+  # What ekf-tc-robust-fb smooths with; ``ekf-tc-robust-fb`` with the defaults is the
+  # two-filter smoother. "two-filter" (default): the thesis' forward and backward passes
+  # fused (Fraser-Potter, ``graphmap.ekf.filters.combine``). "rts": the Rauch-Tung-
+  # Striebel smoother of the forward pass (which uses both pipe-end fixes), the textbook
+  # fixed-interval smoother of a linearised filter (``filters.rts_smooth``; it keeps the
+  # filter's matrices at the update epochs only). The other variants are filters and
+  # ignore it.
   smoother: two-filter
-  # ekf-tc-robust-fb (two-filter): each pass's correction at an update epoch is spread
-  # over the update interval before the fusion (``filters.rts_smooth(lag_one=True)``),
-  # because the odometer update measures the interval's mean speed: the correction is
-  # about the whole interval. False: the filter's output as it ran, which holds each
-  # correction back until the epoch, so each pass steps at every update (1 s) and the
-  # two passes step at the same epochs (both grids are whole seconds from their start
-  # windows' ends): the fused height's sawtooth, 1-2 cm per step on the reference W,
-  # +1-2 % of centreline length.
+  # Continuous output through the update epochs. The causal variants (ekf-lc, ekf-lc-
+  # scale, ekf-tc, ekf-tc-robust): each odometer or ZUPT correction is spread over the
+  # update interval it measured (``filters.rts_smooth(lag_one=True)``: the update is the
+  # interval's mean speed, so its correction is about the whole interval; the output
+  # lags the data by one interval); a GNSS fix, about its instant, stays a step. ekf-tc-
+  # robust-fb (two-filter): the fusion is evaluated at the update epochs, where both
+  # passes' estimates and covariances are their filters' after the corrections, and the
+  # fused error is carried between epochs like an RTS smoother's
+  # (``filters.combine(at_updates=True)``). False: the filters' output as it ran, which
+  # holds each correction back until the epoch, so the track steps at every update (1 s;
+  # ekf-tc on the reference W: 43 mm at the median epoch), and the two-filter fusion is
+  # evaluated at every sample with the covariances interpolated: the fused height's
+  # sawtooth, 1-2 cm per step on the reference W. Measured (reference W, seed 1, no
+  # slip, centreline length against the 30 m pipe): ekf-tc +17 % (+24 % without: the
+  # rest is the unknown odometer scale error and the exit fix's correction, which a
+  # causal filter cannot spread), ekf-tc-robust-fb +0.05 % (+2.0 % without).
   interval_corrections: true
   # First-order Gauss-Markov correlation time of both biases. None: run.yaml's
   # ``imu.bias_correlation_time_s`` (the thesis used 100 s).
