@@ -186,7 +186,8 @@ def main() -> int:
     cmd = " ".join(["python scripts/benchmark_calibration.py", "--configs",
                     *[str(Path(c).relative_to(ROOT)) if Path(c).is_absolute() and ROOT in Path(c).parents else c
                       for c in args.configs],
-                    "--seeds", str(args.seeds), "--offsets", *[f"{o:g}" for o in args.offsets],
+                    "--seeds", str(args.seeds)] + (["--first-seed", str(args.first_seed)] if args.first_seed != 1 else [])
+                   + ["--offsets", *[f"{o:g}" for o in args.offsets],
                     "--methods", *args.methods, "--tag", args.tag] + (["--config", args.config] if args.config else []))
     text = (f"# Self-calibration: {', '.join(Path(c).name for c in args.configs)}\n\n"
             "run.yaml's k = true k - offset (a stale calibration) with the default prior; `oracle`: run.yaml "
