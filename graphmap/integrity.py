@@ -317,10 +317,9 @@ def assess_graph(graph, values, builder, *, cov_p_n_m2: np.ndarray | None = None
 
     # --- heading-drift modes: another track that meets both fixes ---------------------------------
     if modes is not None and modes.ambiguous:
-        shift = float(np.max(np.hypot(*(modes.rival_p_n_m - modes.kept_p_n_m)[:, :2].T)))
-        findings.append((WARN, f"ambiguous plan: another track, up to {shift:.1f} m away, meets both fixes and "
-                               f"fits the data almost as well (cost {modes.cost_gap:.2f} higher; the heading drift "
-                               f"of a gyro-bias error). sigma includes both; a control point or compass heading "
+        findings.append((WARN, f"ambiguous plan: another track, up to {modes.rival_shift_m:.1f} m away, meets both "
+                               f"fixes and fits the data almost as well (cost {modes.cost_gap:.2f} higher; the "
+                               f"heading drift of a gyro-bias error). sigma includes both; a control point or compass heading "
                                f"mid-pass, or a second pass, tells them apart"))
 
     # --- residuals per factor ----------------------------------------------------------------

@@ -110,6 +110,20 @@ def one_seed(args: tuple[str, int, tuple[float, ...], tuple[str, ...], str | Non
     return rows
 
 
+def run_cases(one_case, work: list, jobs: int, csv_path: Path) -> pd.DataFrame:
+    """``one_case(w)`` (a list of row dicts) for every ``w`` of ``work``, on ``jobs``
+    processes; the rows as a DataFrame, also written to ``csv_path``."""
+    if jobs > 1:
+        with ProcessPoolExecutor(jobs) as pool:
+            rows = [r for rs in pool.map(one_case, work) for r in rs]
+    else:
+        rows = [r for w in work for r in one_case(w)]
+    df = pd.DataFrame(rows)
+    csv_path.parent.mkdir(parents=True, exist_ok=True)
+    df.to_csv(csv_path, index=False)
+    return df
+
+
 def _med(s: pd.Series, scale: float = 1.0, fmt: str = "{:.3f}") -> str:
     s = pd.to_numeric(s, errors="coerce").dropna()
     return fmt.format(np.median(s) * scale) if len(s) else "—"
@@ -174,19 +188,13 @@ def main() -> int:
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     work = [(c, s, tuple(args.offsets), tuple(args.methods), args.config) for c in args.configs for s in seeds]
     t0 = time.perf_counter()
-    if args.jobs > 1:
-        with ProcessPoolExecutor(args.jobs) as pool:
-            rows = [r for rs in pool.map(one_seed, work) for r in rs]
-    else:
-        rows = [r for w in work for r in one_seed(w)]
-    df = pd.DataFrame(rows)
+    df = run_cases(one_seed, work, args.jobs, Path(args.out) / f"{args.tag}_runs.csv")
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    df.to_csv(out / f"{args.tag}_runs.csv", index=False)
     cmd = " ".join(["python scripts/benchmark_calibration.py", "--configs",
                     *[str(Path(c).relative_to(ROOT)) if Path(c).is_absolute() and ROOT in Path(c).parents else c
                       for c in args.configs],
-                    "--seeds", str(args.seeds)] + (["--first-seed", str(args.first_seed)] if args.first_seed != 1 else [])
+                    "--seeds", str(args.seeds)]
+                   + (["--first-seed", str(args.first_seed)] if args.first_seed != 1 else [])
                    + ["--offsets", *[f"{o:g}" for o in args.offsets],
                     "--methods", *args.methods, "--tag", args.tag] + (["--config", args.config] if args.config else []))
     text = (f"# Self-calibration: {', '.join(Path(c).name for c in args.configs)}\n\n"

@@ -26,7 +26,6 @@ import argparse
 import dataclasses
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +34,7 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 
-from benchmark_calibration import ORACLE_SIGMA, stated  # noqa: E402
+from benchmark_calibration import ORACLE_SIGMA, run_cases, stated  # noqa: E402
 from graphmap.evaluate import metrics  # noqa: E402
 from graphmap.graph import GraphOptions  # noqa: E402
 from graphmap.pipeline import EstimatorConfig, estimate  # noqa: E402
@@ -98,15 +97,8 @@ def main() -> int:
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     work = [(c, s, tuple(args.offsets)) for c in args.configs for s in seeds]
     t0 = time.perf_counter()
-    if args.jobs > 1:
-        with ProcessPoolExecutor(args.jobs) as pool:
-            rows = [r for rs in pool.map(one_seed, work) for r in rs]
-    else:
-        rows = [r for w in work for r in one_seed(w)]
-    df = pd.DataFrame(rows)
+    df = run_cases(one_seed, work, args.jobs, Path(args.out) / f"{args.tag}_runs.csv")
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    df.to_csv(out / f"{args.tag}_runs.csv", index=False)
     configs = [str(Path(c).resolve().relative_to(ROOT)) if ROOT in Path(c).resolve().parents else c
                for c in args.configs]
     cmd = " ".join(["python scripts/benchmark_heading_modes.py", "--configs", *configs, "--seeds", str(args.seeds),

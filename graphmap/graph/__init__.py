@@ -122,10 +122,7 @@ def solve_pass_stages(builder: GraphBuilder, o: GraphOptions) -> PassSolution:
     if o.heading_modes:
         sol, mode_check, mode_stages = _modes.resolve_modes(builder, graph, sol, lm, CAL_KEY, _pipe.keys_of(builder),
                                                             lambda v: pass_ordering(builder, v, CAL_KEY))
-        if mode_check.kept < 0:  # the solve's own solution stays the final stage's
-            stages[-1:-1] = mode_stages
-        else:
-            stages.extend(mode_stages)
+        stages = mode_check.ordered_stages(stages, mode_stages)
         notes = tuple(notes) + (mode_check.note,)
     return PassSolution(graph, sol, tuple(stages), tuple(notes), pf, mode_check)
 

@@ -61,12 +61,12 @@ AMBIGUOUS_COST = 3.0
 class HeadingMode:
     """One track that meets both fixes: its bias error b against the solve's track, the
     entry heading turn a, the largest horizontal shift from the solve's track, and the
-    cost of the graph after re-solving from it (None: not re-solved)."""
+    cost of the graph after re-solving from it."""
 
     bias_error_deg_per_h: float
     entry_turn_deg: float
     max_shift_m: float
-    cost: float | None = None
+    cost: float
     distinct: bool = True  # False: the re-solve went back to the solve's own minimum
 
 
@@ -97,6 +97,20 @@ class ModeCheck:
             return None
         d = self.rival_p_n_m - self.kept_p_n_m
         return self.rival_weight * d[:, :, None] * d[:, None, :]
+
+    @property
+    def rival_shift_m(self) -> float | None:
+        """Largest horizontal distance between the kept and the rival solution's keyframes."""
+        if self.rival_p_n_m is None or self.kept_p_n_m is None:
+            return None
+        return float(np.max(np.hypot(*(self.rival_p_n_m - self.kept_p_n_m)[:, :2].T)))
+
+    def ordered_stages(self, stages: list[SolverStage], mode_stages) -> list[SolverStage]:
+        """``stages`` with the re-solves' records: before the last one when the solve's own
+        solution was kept (it stays the final stage's), else after it (the kept mode's last)."""
+        if self.kept < 0:
+            return stages[:-1] + list(mode_stages) + stages[-1:]
+        return stages + list(mode_stages)
 
     @property
     def ambiguous(self) -> bool:
@@ -212,7 +226,8 @@ def turned_values(builder, sol: gtsam.Values, keys, b_rad_per_s: float, a_rad: f
 
 
 def resolve_modes(builder, graph: gtsam.NonlinearFactorGraph, sol: gtsam.Values, settings: LMSettings,
-                  cal_key: int, keys, ordering_of, prepare=None) -> tuple[gtsam.Values, ModeCheck, tuple[SolverStage, ...]]:
+                  cal_key: int, keys, ordering_of,
+                  prepare=None) -> tuple[gtsam.Values, ModeCheck, tuple[SolverStage, ...]]:
     """Search the heading-drift modes of ``sol`` (a solution of ``graph``), re-solve
     ``graph`` from each and keep the lowest cost. ``keys``: the builder's (X, V, B) key
     functions; ``ordering_of(values)``: the elimination ordering; ``prepare``: called before

@@ -114,10 +114,7 @@ def final_estimate(sm) -> TrajectoryEstimate:
         sol, mode_check, mode_stages = _modes.resolve_modes(
             b, graph, sol, go.lm_settings(K), CAL_KEY, b.keys()[:3], lambda v: pass_ordering(b, v, CAL_KEY),
             prepare=lambda values: None)
-        if mode_check.kept < 0:  # iSAM2's solution stays the last stage's, as in fg-batch
-            stages[-1:-1] = mode_stages
-        else:
-            stages.extend(mode_stages)
+        stages = mode_check.ordered_stages(stages, mode_stages)
         notes.append(mode_check.note)
     sm.final_values, sm.final_modes = sol, mode_check
     st = keyframe_states(b, sol)

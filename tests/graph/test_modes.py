@@ -12,7 +12,6 @@ import pytest
 from gtsam.symbol_shorthand import B, V, X
 
 from graphmap.graph import modes
-from graphmap.units import DEG_PER_H_TO_RAD_PER_S
 
 SPEED_M_PER_S = 0.5
 
