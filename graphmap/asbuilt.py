@@ -166,9 +166,15 @@ def curvature_stations(length_m: float, span_m: float, step_m: float = CURVATURE
     return np.arange(0.5 * span_m, length_m - 0.5 * span_m + 1e-9, step_m)
 
 
-def _curvature_sigma(joint: JointPositionCovariance, t_pts: np.ndarray, grad: np.ndarray) -> np.ndarray:
+def _curvature_sigma(joint, t_pts: np.ndarray, grad: np.ndarray) -> np.ndarray:
     """sigma of kappa from the joint keyframe covariance; t_pts (M, 3) the points' times,
-    grad (M, 3, 3) d kappa / d point."""
+    grad (M, 3, 3) d kappa / d point. Each point is the time-linear interpolation of its two
+    keyframes, so kappa's gradient on the six keyframe terms sums to zero (a common shift
+    of the points leaves the curvature unchanged).
+
+    ``joint``: a ``graphmap.graph.joint.RelativePositionCovariance`` (the positions relative
+    to each other: var = |S^T g|^2, never negative), or a
+    ``graphmap.results.JointPositionCovariance`` (banded absolute covariances, g^T C g)."""
     tk = joint.t_s
     K = len(tk)
     i = np.clip(np.searchsorted(tk, t_pts, side="right") - 1, 0, max(K - 2, 0))
@@ -176,6 +182,8 @@ def _curvature_sigma(joint: JointPositionCovariance, t_pts: np.ndarray, grad: np
     kf = np.concatenate([i, np.minimum(i + 1, K - 1)], axis=1)  # (M, 6)
     w = np.concatenate([1.0 - f, f], axis=1)  # (M, 6)
     g = np.concatenate([grad, grad], axis=1) * w[..., None]  # (M, 6, 3) gradient on each keyframe term
+    if hasattr(joint, "combination_variance"):
+        return np.sqrt(joint.combination_variance(kf, g))
     band = joint.band
     var = np.zeros(len(t_pts))
     ok = np.ones(len(t_pts), bool)

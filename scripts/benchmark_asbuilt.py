@@ -224,7 +224,8 @@ def targets(df: pd.DataFrame) -> list[str]:
                           f"radius {int((g.radius_false_alarms > 0).sum())}/{len(g)}, strain "
                           f"{int((g.strain_false_alarms > 0).sum())}/{len(g)} | {'met' if fa == 0 else '**not met**'} |")
     md += ["", "Why the curved bore's sigma is too large (the non-holonomic factor's lateral freedom), and why the "
-           "1 km pipe's is missing or zero on some stations (the banded joint covariance in the absolute frame): "
+           "1 km pipe's was missing or zero on some stations before graph/joint.py computed the positions' "
+           "covariance relative to each other (the banded joint covariance in the absolute frame): "
            "asbuilt_sigma.md.", "", "LandXML: `grep -ri landxml /work/.library/env/packages/` over the package index lists (PyPI: "
            "886k names with their summaries) finds one package, `survte` 0.3.0 (2024-10, \"A LandXML Viewer\", "
            "not among the 15,000 most downloaded): a viewer, not a writer of alignments. No maintained Python "
@@ -236,7 +237,8 @@ def targets(df: pd.DataFrame) -> list[str]:
 def report(df: pd.DataFrame, command: str) -> str:
     md = ["# As-built benchmark (issue 15): bend radius / strain against sigma, violation detector", "",
           f"    {command}", "",
-          "fg-batch, sigma from the joint posterior of neighbouring keyframes (graph/joint.py), span 3 m, "
+          "fg-batch, sigma from the joint posterior of neighbouring keyframes relative to each other "
+          "(graph/joint.py), span 3 m, "
           "stations every 0.25 m. Truth: the same chord curvature on truth.csv at the same chainage. "
           "Seeds are the simulator's seeds.", ""]
     cons = df[df.variant == "as-is"]
