@@ -365,6 +365,35 @@ ekf:
   # Initial sigma of the gyro bias left after the still-period mean is removed (thesis
   # ``init_b_g_unc`` = 18 deg/h).
   gyro_bias_sigma_deg_per_h: 18.0
+  # The part of the accelerometer error that changes with the probe's attitude under
+  # gravity, which the accelerometer-bias states must carry: their Gauss-Markov process
+  # (correlation time ``bias_correlation_time_s``) has the stationary sigma
+  # sqrt(run.yaml ``imu.accel_bias_instability_m_per_s2``^2 + this^2). 0: the thesis'
+  # process noise exactly (Accel_bias_PSD from the bias instability alone, 0.0004
+  # m/s^2). Why not the thesis' value (a deliberate departure, measured): the thesis'
+  # 15-19 states model the accelerometer by a bias alone, but the sensor also has scale-
+  # factor and misalignment errors (3DM-GX3-45: misalignment +-0.05 deg, 8.7e-4 rad;
+  # scale factor a few 1e-4), which act on the specific force, and under gravity that
+  # changes whenever the probe's attitude does: error = b + (S + M) f_b with |delta f_b|
+  # = 2 g sin(delta theta / 2). A probe in a pipe rolls freely (20-45 deg over a pull)
+  # and pitches with the profile; delta theta ~ 25 deg gives |delta f_b| ~ 4 m/s^2 and,
+  # with |S + M| ~ 7e-4, an error change of ~3 mg within the correlation time, 7x the
+  # in-run instability. The horizontal turn-on bias that levelling absorbed into the
+  # tilt (a MEMS accelerometer's is mg-level) re-appears the same way as the probe
+  # rolls. With the instability alone the filter holds the bias to ~0.2 mg, learns ~3 mg
+  # of it by the exit and the Rauch-Tung-Striebel smoother, which trusts the bias
+  # dynamics, carries it back over the pull as a vertical-velocity error (+0.011 m/s at
+  # 4 sigma over 20 s): reference W seed 1, no slip, RTS max height 0.273 m against the
+  # two-filter's 0.042 m (height error up to 3.45 sigma); medians of seeds 1-6, no slip,
+  # reference W / pull 2: RTS 0.143 / 0.169 m, two-filter 0.048 / 0.069 m. With 0.003:
+  # RTS 0.045 / 0.044 m, two-filter 0.037 / 0.037 m, horizontal unchanged (0.002: two-
+  # filter 0.035 / 0.039 m; 0.005: 0.037 / 0.035 m, RTS 0.038 / 0.038 m); the 20 seeds:
+  # sample_runs/benchmarks/ekf_smoothness.md. The real car logs (run.yaml instability
+  # 0.002 m/s^2) are unchanged: max vertical 0.226 -> 0.230 m and 0.245 -> 0.245 m. The
+  # initial sigma stays the thesis' (``accel_bias_sigma_m_per_s2``): at the start the
+  # still window has just observed the bias, and the attitude-dependent part grows as
+  # the attitude changes, which is what the Gauss-Markov process does.
+  accel_attitude_error_m_per_s2: 0.003
   # Prior sigma of the odometer mount pitch and heading (random constants, thesis 1
   # deg). Used by the tightly coupled variants only.
   mount_sigma_deg: 1.0

@@ -215,6 +215,13 @@ def _still_accel_bias(run: Run, window: tuple[float, float], start: NavState) ->
     return f_mean + start.R_ned_b.T @ gravity_ned(start.lat_rad, start.h_m)
 
 
+def accel_bias_process_sigma(instability_m_per_s2: float, options: EkfOptions) -> float:
+    """Stationary sigma of the accelerometer-bias states' Gauss-Markov process: run.yaml's
+    in-run instability and the attitude-dependent error
+    (``EkfOptions.accel_attitude_error_m_per_s2``, which says why) in quadrature."""
+    return float(np.hypot(instability_m_per_s2, options.accel_attitude_error_m_per_s2))
+
+
 def _forward_setup(run: Run, frame: LocalFrame, align: alignment.Alignment, windows, variant: _Variant,
                    options: EkfOptions) -> filters.FilterSetup:
     cfg = run.config
@@ -227,7 +234,8 @@ def _forward_setup(run: Run, frame: LocalFrame, align: alignment.Alignment, wind
     margin = options.zupt_still_margin_s
     zupt = tuple((a + margin, b - margin) for a, b in windows if b - a > 2 * margin)
     q = model.process_noise_psd(cfg.imu.gyro_noise_rad_per_s_rthz, cfg.imu.accel_noise_m_per_s2_rthz,
-                                cfg.imu.gyro_bias_instability_rad_per_s, cfg.imu.accel_bias_instability_m_per_s2,
+                                cfg.imu.gyro_bias_instability_rad_per_s,
+                                accel_bias_process_sigma(cfg.imu.accel_bias_instability_m_per_s2, options),
                                 tau, variant.n_states)
     return filters.FilterSetup(
         t_s=run.imu.t_s, omega_b_rad_per_s=run.imu.omega_b_rad_per_s, f_b_m_per_s2=run.imu.f_b_m_per_s2,
