@@ -28,12 +28,14 @@ How, without subtracting metres^2 numbers
        all lie before a chunk boundary (forward messages) and, backwards, those whose
        factors all lie after one (backward messages): a two-filter smoother in
        information form, linear in the pass (gtsam's partial elimination; Cholesky, QR
-       where Cholesky reports an indeterminate system).
+       where Cholesky reports an indeterminate system or does not resolve the absolute
+       direction: ``relative_position_covariance``).
     3. A window's system is its forward message, its backward message and the factors in
        neither (each factor once; a factor reaching from before a window to after it
        widens the window's context by chunks until none does). Everything but the
        window's poses is eliminated from it: their marginal information ``I``, still in
-       information form (no inverse yet). Its square-root rows (``eigh``) get their
+       information form (no inverse yet). Its square-root rows (``eigh``; QR's own
+       rows in the QR case) get their
        position columns rotated to ``n`` (Pose3's translation tangent is body frame:
        ``dp = R dt``) and the change of variables ``p_k = p_s + u_k`` (``p_s``'s column:
        the sum of the window's position columns); one Householder QR with the columns
@@ -44,7 +46,8 @@ How, without subtracting metres^2 numbers
        construction. The absolute direction (metres) is marginalised as ``p_s``, never
        subtracted.
 
-Cost on the 1 km pipe (2061 keyframes, band 20): see ``sample_runs/benchmarks/asbuilt.md``.
+Cost: 0.6-0.9 s on the W and the curved bore, 3-6 s on the 1 km pipe (2061 keyframes, band
+20, 103 windows; gtsam.Marginals took 11-13 s there), on the shared 2-core machine.
 """
 
 from __future__ import annotations
@@ -90,6 +93,7 @@ def _blas_one_thread():
 
 MAX_BAND = 120  # keyframes; a longer still period inside a span leaves that span without sigma
 SPAN_MARGIN = 1.25  # the band covers this many curvature spans (chainage of the keyframe track)
+RESOLUTION = 1e3  # Cholesky's window information must resolve its weakest direction to this x eps (else QR)
 
 
 @dataclass(frozen=True)
@@ -109,6 +113,7 @@ class RelativePositionCovariance:
     start: np.ndarray  # (W,) first keyframe of each window (= w x band)
     length: np.ndarray  # (W,) keyframes in each window
     sqrt_cov_m: np.ndarray  # (W, 3 x 2band, 3 x 2band), zero-padded past a short window's end
+    elimination: str = "cholesky"  # or "qr" (relative_position_covariance)
 
     def window_of(self, kf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """For sets of keyframe indices ``kf`` (M, n): the window holding each set and
@@ -185,12 +190,11 @@ def _factors(lin: gtsam.GaussianFactorGraph) -> tuple[list, list[list[int]]]:
     return facs, keys
 
 
-def _marginalise(factors: list, elim: list[int], ordered: bool = True) -> list:
+def _marginalise(factors: list, elim: list[int], ordered: bool = True, qr: bool = False) -> list:
     """The factors left after eliminating ``elim`` from ``factors``: the marginal of the
     other variables, as gtsam factors. Eliminated in the order given (``ordered``; a
-    chain's time order) or by constrained COLAMD; Cholesky (gtsam's default), QR where
-    Cholesky reports an indeterminate system (it did on a 1 km run, near a quantisation
-    state)."""
+    chain's time order) or by constrained COLAMD; Cholesky (gtsam's default; QR where it
+    reports an indeterminate system, as it did on a 1 km run) or QR throughout (``qr``)."""
     if not elim:
         return list(factors)
     g = gtsam.GaussianFactorGraph()
@@ -201,11 +205,18 @@ def _marginalise(factors: list, elim: list[int], ordered: bool = True) -> list:
         order = gtsam.Ordering()
         for k in elim:
             order.push_back(k)
-    try:
-        _, rest = g.eliminatePartialMultifrontal(order)
-    except RuntimeError:
+    if qr:
         _, rest = g.eliminatePartialMultifrontal(order, gtsam.EliminateQR)
+    else:
+        try:
+            _, rest = g.eliminatePartialMultifrontal(order)
+        except RuntimeError:
+            _, rest = g.eliminatePartialMultifrontal(order, gtsam.EliminateQR)
     return [rest.at(i) for i in range(rest.size()) if rest.at(i) is not None]
+
+
+class _Unresolved(Exception):
+    """A window's information is not resolved in double precision after Cholesky."""
 
 
 def _ranges(keys: list[list[int]], pose_keys: list[int]) -> dict[int, tuple[int, int]]:
@@ -231,7 +242,23 @@ def relative_position_covariance(lin: gtsam.GaussianFactorGraph, values: gtsam.V
                                  band: int) -> RelativePositionCovariance:
     """The windowed relative position covariance (module docstring) of the linearised
     graph ``lin`` at ``values``, for ``pose_keys`` (Pose3, in time order), windows of
-    ``2 x band`` keyframes every ``band``."""
+    ``2 x band`` keyframes every ``band``.
+
+    Eliminated with Cholesky (fast) unless a window's marginal information does not
+    resolve its weakest direction (the absolute position: 1e-4 m^-2 against a largest
+    eigenvalue of 4e8 on a 1 km run, 1.5e-12, 7x above ``RESOLUTION`` x eps): then
+    everything again with QR, which works on the square root (its condition the square
+    root of the information's), 3-7x slower. Where Cholesky misses that direction, the
+    eigenvalues' errors (eps x the largest) swamp it and the marginalisation of p_s
+    removes real relative information (the unit test's 10 km / 0.1 mm chain)."""
+    try:
+        return _relative(lin, values, pose_keys, t_kf_s, band, qr=False)
+    except _Unresolved as exc:
+        log.info("joint covariance: %s; again with QR", exc)
+        return _relative(lin, values, pose_keys, t_kf_s, band, qr=True)
+
+
+def _relative(lin, values, pose_keys, t_kf_s, band: int, qr: bool) -> RelativePositionCovariance:
     pose_keys = [int(k) for k in pose_keys]
     K = len(pose_keys)
     band = max(int(band), 1)
@@ -260,12 +287,13 @@ def relative_position_covariance(lin: gtsam.GaussianFactorGraph, values: gtsam.V
     fwd: list[list] = [[] for _ in range(n_chunks + 1)]
     for j in range(n_chunks):
         fs = fwd[j] + by_hi[j]
-        fwd[j + 1] = _marginalise(fs, elim_where(fs, lambda k: rng[k][1] // band == j))
+        fwd[j + 1] = _marginalise(fs, elim_where(fs, lambda k: rng[k][1] // band == j), qr=qr)
     # backward messages: bwd[j] = the factors reaching keyframe j*band or above, variables with lo >= j*band out
     bwd: list[list] = [[] for _ in range(n_chunks + 1)]
     for j in range(n_chunks - 1, -1, -1):
         fs = bwd[j + 1] + by_lo[j]
-        bwd[j] = _marginalise(fs, elim_where(fs, lambda k: min(rng[k][0] // band, n_chunks - 1) == j)[::-1])
+        bwd[j] = _marginalise(fs, elim_where(fs, lambda k: min(rng[k][0] // band, n_chunks - 1) == j)[::-1],
+                             qr=qr)
 
     starts = np.arange(0, K, band)
     starts = starts[(starts == 0) | (starts + band < K)]  # the last window runs to the end of the pass
@@ -286,14 +314,14 @@ def relative_position_covariance(lin: gtsam.GaussianFactorGraph, values: gtsam.V
         fs = fwd[ja] + bwd[jb] + [facs[i] for i in direct]
         win = pose_keys[s:e]
         winset = set(win)
-        marg = _marginalise(fs, elim_where(fs, lambda k: k not in winset), ordered=False)
+        marg = _marginalise(fs, elim_where(fs, lambda k: k not in winset), ordered=False, qr=qr)
         with _blas_one_thread():
-            S[w, :3 * (e - s), :3 * (e - s)] = _window_sqrt_cov(marg, win, R_nb[s:e])
+            S[w, :3 * (e - s), :3 * (e - s)] = _window_sqrt_cov(marg, win, R_nb[s:e], qr)
     return RelativePositionCovariance(t_s=np.asarray(t_kf_s, float), p_n_m=p, band=band, start=starts,
-                                      length=lengths, sqrt_cov_m=S)
+                                      length=lengths, sqrt_cov_m=S, elimination="qr" if qr else "cholesky")
 
 
-def _window_sqrt_cov(factors: list, win: list[int], R_nb: np.ndarray) -> np.ndarray:
+def _window_sqrt_cov(factors: list, win: list[int], R_nb: np.ndarray, qr: bool) -> np.ndarray:
     """S (3n x 3n) with Cov(u) = S S^T, u_a = p_a - p_0 for the window's n poses (rows of
     a = 0 zero), from the marginal factors on the window's poses: position columns rotated
     to n, the change of variables p_a = p_0 + u_a, one QR with rotations and p_0 first."""
@@ -304,9 +332,14 @@ def _window_sqrt_cov(factors: list, win: list[int], R_nb: np.ndarray) -> np.ndar
     order = gtsam.Ordering()
     for k in win:
         order.push_back(k)
-    info = np.asarray(g.hessian(order)[0], float)  # the window poses' marginal information, [rot, trans] each
-    lam, U = np.linalg.eigh(0.5 * (info + info.T))
-    M = np.sqrt(np.maximum(lam, 0.0))[:, None] * U.T  # square-root rows; PSD up to rounding
+    if qr:
+        M = np.asarray(g.jacobian(order)[0], float)  # whitened square-root rows, [rot, trans] per pose
+    else:
+        info = np.asarray(g.hessian(order)[0], float)  # the poses' marginal information
+        lam, U = np.linalg.eigh(0.5 * (info + info.T))
+        if lam[0] < RESOLUTION * np.finfo(float).eps * lam[-1]:
+            raise _Unresolved(f"weakest direction of a window's information {lam[0]:.3g}, largest {lam[-1]:.3g}")
+        M = np.sqrt(lam)[:, None] * U.T  # square-root rows
     P = M.reshape(len(M), n, 6)
     rot = P[:, :, :3].reshape(len(M), 3 * n)
     pos = np.einsum("rab,aib->rai", P[:, :, 3:], R_nb)  # columns of dp_n = R dt: A_t R^T
