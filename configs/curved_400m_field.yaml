@@ -60,6 +60,10 @@ hand_pull:                      # how a person pulls the rope
   roll_start_sigma_deg: 10      # initial roll of the probe in the pipe, random with this sigma
   roll_drift_deg: 45            # the probe turns about its axis by this much over the pull (sign random; not while stopped)
   roll_wobble_deg: 3            # plus a slow roll wobble of this amplitude (0.05 Hz; not while stopped)
+  probe_tilt_deg: 0.2           # the probe's axis pitches and yaws against the pipe's within its play, 1-sigma
+                                # (assumed: ~2 mm of play over a ~0.6 m wheelbase; not measured), so the
+                                # probe moves slightly sideways in its own frame (v x tilt, ~1 mm/s here)
+  probe_tilt_wavelength_m: 3    # ... varying along the pipe over wavelengths of 1.5-6 m
 
 return_pass: false              # one pass A -> B only
 

@@ -60,10 +60,16 @@ fg:
   # misalignment errors that run.yaml's IMU model does not describe; the quantisation
   # states absorb it.)
   odometer_imu_noise_floor: true
-  # Sideways / vertical velocity of the wheel contact in the odometer frame (1-sigma, a
+  # Sideways / vertical velocity of the IMU point in the odometer frame (1-sigma, a
   # probe centred in a pipe); the displacement sigma over an interval is this x the
-  # interval.
-  nonholonomic_sigma_m_per_s: 0.01
+  # interval. A probe's axis tilts against the pipe's within its play (the simulator's
+  # ``hand_pull.probe_tilt_deg``): 0.2 deg at 0.3 m/s is ~1 mm/s sideways, correlated
+  # over ~10 s, i.e. ~3 mm/s per independent 1 s interval. The earlier 0.01 threw away
+  # what the constraint says about the mount angles: on the 400 m field pass with the
+  # roll drifting 45 deg, a mount-heading error becomes a tilt: max height error on
+  # seeds 1 / 2 / 3 was 0.059 / 0.070 / 0.446 m at 0.01, 0.033 / 0.030 m at 0.003 and
+  # 0.026 m (seed 3) at 0.002 (sample_runs/benchmarks/height_field.md).
+  nonholonomic_sigma_m_per_s: 0.003
   # Which point has no sideways/vertical motion in the odometer frame (x_o = R_bo e_x,
   # the mount angles being states): "imu" - the IMU point (the probe moves along its
   # odometer axis with the IMU on that axis, the IMU's own x leaning by the mount
@@ -93,9 +99,19 @@ fg:
   # Multiplies run.yaml's IMU white-noise densities (1: as declared; small values model
   # a noiseless IMU, e.g. a simulator's ideal=True run).
   imu_noise_scale: 1.0
-  # Multiplies the bias random-walk densities derived from run.yaml: a first-order
-  # Gauss-Markov bias of stationary sigma s and correlation time tau is driven by white
-  # noise of density s sqrt(2 / tau); used as a random walk of that density.
+  # How the IMU bias may change during the pass. ``gauss-markov``: a turn-on constant
+  # (prior: ``*_bias_prior_sigma_*``) plus an in-run first-order Gauss-Markov part of
+  # run.yaml's stationary sigmas (``*_bias_instability_*``) and
+  # ``bias_correlation_time_s`` (``graphmap.factors.bias``; the in-run part stays within
+  # its sigma however long the pass). ``random-walk``: gtsam's CombinedImuFactor, a
+  # random walk of the Gauss-Markov's short-term density s sqrt(2 / tau), unbounded (5.4
+  # x s after 1463 s at tau 100 s). random-walk stays the default: on the passes
+  # measured the Gauss-Markov model moved the errors by less than their seed-to-seed
+  # spread, and it makes fg-isam2's updates ~1.7x slower (the chained turn-on bias: 6
+  # more states per keyframe); see sample_runs/benchmarks/height_field.md.
+  bias_model: random-walk
+  # Multiplies the in-run bias sigmas derived from run.yaml: the Gauss-Markov's
+  # stationary sigmas, or (random-walk model) the random walk's density s sqrt(2 / tau).
   bias_random_walk_scale: 1.0
   # gtsam's integration uncertainty (continuous-time, position).
   imu_integration_sigma_m_per_s_rthz: 0.0001
@@ -218,8 +234,9 @@ online:
   # V [m/s]: 1 mm/s moves a 1 s increment by 1 mm, half its sigma (measured: 1e-2 lets
   # stale Tukey weights bend the final answer by 3.5 cm).
   relinearize_vel_m_per_s: 0.001
-  # B (accelerometer [m/s^2] and gyro [rad/s] alike): gtsam's IMU factor corrects bias
-  # changes to first order itself, the odometer factors are linear in the bias.
+  # B and the turn-on bias T (accelerometer [m/s^2] and gyro [rad/s] alike): gtsam's IMU
+  # factor corrects bias changes to first order itself, the odometer factors and the
+  # bias process are linear in the bias.
   relinearize_bias: 0.001
   # C = [k, mount pitch, mount heading]: one variable in every odometer factor, so
   # relinearising it relinearises the whole graph. 2e-3 moves a 0.5 m increment by 1 mm

@@ -46,6 +46,9 @@ hand_pull:                      # how a person pulls the rope
   roll_start_sigma_deg: 10      # initial roll of the probe in the pipe, random with this sigma
   roll_drift_deg: 30            # the probe turns about its axis by this much over the pull (sign random)
   roll_wobble_deg: 3            # plus a slow roll wobble of this amplitude (0.05 Hz)
+  probe_tilt_deg: 0             # 1-sigma of the probe's axis pitching and yawing against the pipe's within
+                                # its play (0: it rides the pipe's axis exactly); configs/curved_400m_field.yaml: 0.2
+  probe_tilt_wavelength_m: 5    # the tilt varies along the pipe over wavelengths of 0.5-2x this
 
 return_pass: true               # also simulate the pull back B -> A (probe turned round at B)
 

@@ -105,8 +105,10 @@ def factor_group(factor) -> str:
 
     name = type(factor).__name__
     chars = [chr(gtsam.Symbol(k).chr()) for k in factor.keys()]
-    if name == "CombinedImuFactor":
+    if name in ("CombinedImuFactor", "ImuFactor"):
         return "imu"
+    if name == "LinearContainerFactor" and set(chars) <= {"b", "t"}:
+        return "bias process"
     if name == "BetweenFactorPose3":
         return "no-motion"
     if name == "PriorFactorConstantBias":
@@ -130,6 +132,9 @@ def _whitened(factor, values) -> tuple[np.ndarray, np.ndarray]:
     """Residual whitened by the base noise model, and each row's robust weight (1 if none)."""
     import gtsam
 
+    if isinstance(factor, gtsam.LinearContainerFactor):  # a linear factor (the bias process): b = -r
+        _, b = factor.linearize(values).jacobian()
+        return -np.asarray(b, float), np.ones(len(b))
     nm = factor.noiseModel()
     e = np.asarray(factor.unwhitenedError(values), float)
     if isinstance(nm, gtsam.noiseModel.Robust):
@@ -152,14 +157,11 @@ def _factor_time(factor, t_of_key: Callable[[int], float | None]) -> float | Non
 def _values_finite(values) -> bool:
     import gtsam
 
+    from graphmap.graph.keys import value_of
+
     for key in values.keys():
-        c = chr(gtsam.Symbol(key).chr())
-        if c == "x":
-            a = values.atPose3(key).matrix()
-        elif c == "b":
-            a = values.atConstantBias(key).vector()
-        else:
-            a = values.atVector(key)
+        v = value_of(values, key)
+        a = v.matrix() if isinstance(v, gtsam.Pose3) else v.vector() if isinstance(v, gtsam.imuBias.ConstantBias) else v
         if not np.all(np.isfinite(a)):
             return False
     return True

@@ -5,7 +5,7 @@
     python scripts/benchmark_height.py --report                            # the note from the CSV only
 
 The clean baseline is configs/curved_400m_field.yaml with every field condition off:
-no roll drift, no roll wobble, no speed surges (jerks), no wheel run-on, no IMU turn-on
+no roll drift, no roll wobble, no probe tilt in the pipe, no speed surges (jerks), no wheel run-on, no IMU turn-on
 biases, scale factors or misalignments. What stays on in every row: the sensor noise and
 in-run bias instability, the hand-over-hand speed oscillation, the two stops, the three
 slips, the stale odometer calibration, the odometer mount errors, the GNSS noise. Each
@@ -52,7 +52,8 @@ def _clean(cfg):
     imu = dataclasses.replace(cfg.imu, gyro_turn_on_bias_rad_per_s=0.0, accel_turn_on_bias_m_per_s2=0.0,
                               gyro_scale_factor_sigma=0.0, accel_scale_factor_sigma=0.0, misalignment_sigma_rad=0.0)
     od = dataclasses.replace(cfg.odometer, run_on_m=0.0)
-    return dataclasses.replace(cfg, roll_drift_rad=0.0, roll_wobble_rad=0.0, jerks_per_minute=0.0, imu=imu, odometer=od)
+    return dataclasses.replace(cfg, roll_drift_rad=0.0, roll_wobble_rad=0.0, jerks_per_minute=0.0, probe_tilt_rad=0.0,
+                               imu=imu, odometer=od)
 
 
 def _one_on(name):
@@ -64,6 +65,7 @@ def _one_on(name):
         "clean": lambda f, c: c,
         "roll drift": lambda f, c: dataclasses.replace(c, roll_drift_rad=f.roll_drift_rad),
         "roll wobble": lambda f, c: dataclasses.replace(c, roll_wobble_rad=f.roll_wobble_rad),
+        "probe tilt": lambda f, c: dataclasses.replace(c, probe_tilt_rad=f.probe_tilt_rad),
         "speed surges": lambda f, c: dataclasses.replace(c, jerks_per_minute=f.jerks_per_minute),
         "wheel run-on": lambda f, c: dataclasses.replace(c, odometer=dataclasses.replace(c.odometer, run_on_m=f.odometer.run_on_m)),
         "accel turn-on": lambda f, c: imu(f, c, "accel_turn_on_bias_m_per_s2"),
@@ -75,7 +77,7 @@ def _one_on(name):
     }[name]
 
 
-CONDITIONS = ("clean", "roll drift", "roll wobble", "speed surges", "wheel run-on", "accel turn-on",
+CONDITIONS = ("clean", "roll drift", "roll wobble", "probe tilt", "speed surges", "wheel run-on", "accel turn-on",
               "gyro turn-on", "gyro scale", "accel scale", "misalignment", "all")
 
 
@@ -102,7 +104,11 @@ def one(args):
     pitch_sig = cal.mount_pitch_sigma_rad / DEG if cal is not None and cal.mount_pitch_sigma_rad else np.nan
     head_err = (cal.mount_heading_rad - st.mount_heading_rad) / DEG if cal is not None else np.nan
     head_sig = cal.mount_heading_sigma_rad / DEG if cal is not None and cal.mount_heading_sigma_rad else np.nan
-    return dict(config=config, condition=condition, method=method, seed=seed, fg=json.dumps(fg, sort_keys=True),
+    # the row names the options that decide height whether or not they were overridden, so a
+    # later change of their defaults does not relabel it
+    label = {"bias_model": ec.fg.bias_model, "nonholonomic_sigma_m_per_s": ec.fg.nonholonomic_sigma_m_per_s,
+             **(fg or {})} if method.startswith("fg") else (fg or {})
+    return dict(config=config, condition=condition, method=method, seed=seed, fg=json.dumps(label, sort_keys=True),
                 max_vertical_m=float(tr.max_height_m), rms_z_up=z_up,
                 max_horizontal_m=float(tr.max_horizontal_m),
                 mount_pitch_err_deg=float(pitch_err), mount_pitch_sigma_deg=float(pitch_sig),

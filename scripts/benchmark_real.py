@@ -20,7 +20,7 @@ from pathlib import Path
 
 from graphmap.evaluate import metrics
 from graphmap.io import load_run
-from graphmap.pipeline import METHODS, estimate
+from graphmap.pipeline import METHODS, estimate, load_estimator_config
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -33,7 +33,10 @@ def main() -> int:
     ap.add_argument("--methods", nargs="+", default=["fg-batch"], choices=METHODS)
     ap.add_argument("--out", default=str(ROOT / "sample_runs" / "benchmarks"))
     ap.add_argument("--tag", default="calibration_real")
+    ap.add_argument("--config", default=None,
+                    help="estimator options file (as graphmap run --config; default: the built-in defaults)")
     args = ap.parse_args()
+    est_cfg = load_estimator_config(args.config)
     ref = {k: float(v) for k, v in (item.split("=", 1) for item in args.reference_k)}
     runs = sorted(p for p in Path(args.root).iterdir() if (p / "run.yaml").is_file())
     lines = ["| run | method | path [m] | k estimate ± σ [%] | reference k [%] | k error [%] "
@@ -43,7 +46,7 @@ def main() -> int:
         run = load_run(d)
         for method in args.methods:
             t0 = time.perf_counter()
-            est = estimate(run, method)
+            est = estimate(run, method, est_cfg)
             wall = time.perf_counter() - t0
             m = metrics(est, run)
             tr = m.trajectory if m.trajectory is not None else m.primary

@@ -2,14 +2,16 @@
 
 Variables per keyframe k (times on IMU samples, ``GraphOptions.keyframe_interval_s``
 apart): ``X(k)`` Pose3 (R_nb, p_n of the IMU), ``V(k)`` velocity v_n, ``B(k)``
-imuBias.ConstantBias; one ``C`` = [k, mount_pitch, mount_heading] (Vector3) for the
-run. Factors for the interval k-1 -> k and for keyframe k come from
+imuBias.ConstantBias (the total bias); one ``C`` = [k, mount_pitch, mount_heading]
+(Vector3) and, with the Gauss-Markov bias model, one ``T`` (the turn-on bias) for the
+run (``graphmap.graph.keys``). Factors for the interval k-1 -> k and for keyframe k come from
 ``GraphBuilder.keyframe_factors(k)`` (one keyframe at a time, in order, so an
 incremental solver can feed them as the run streams in); ``build()`` collects all.
 
-Per interval: ``CombinedImuFactor`` (gtsam preintegration, MakeSharedU(g), Earth
-rate as omega_coriolis, bias random walk from the Gauss-Markov model), the
-odometer distance-increment factor (robust) and the non-holonomic factor.
+Per interval: the IMU factor (gtsam preintegration, MakeSharedU(g), Earth rate as
+omega_coriolis) with the bias model (``GraphOptions.bias_model``: ``ImuFactor`` and the
+Gauss-Markov step of ``graphmap.factors.bias``, or ``CombinedImuFactor``'s random
+walk), the odometer distance-increment factor (robust) and the non-holonomic factor.
 Per keyframe: zero velocity inside still windows, no-motion between consecutive
 still keyframes, GNSS priors (entry/exit/control points with a time), and at the
 start priors on the bias, the calibration and (weakly) the aligned attitude.
@@ -22,9 +24,10 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import B, C, Q, V, X
+from gtsam.symbol_shorthand import B, Q, V, X
 
 from graphmap.alignment import occupation_time_s
+from graphmap.factors import bias as bias_factors
 from graphmap.factors import control_point as cp_factors
 from graphmap.factors import gnss as gnss_factors
 from graphmap.factors import odometer as odo
@@ -33,12 +36,12 @@ from graphmap.factors._so3 import exp_so3
 from graphmap.factors.odometer import WheelPreintegration
 from graphmap.geodesy import LocalFrame
 from graphmap.graph.initial import InitialGuess, chain_attitudes, dead_reckoning, initial_scale_error
+from graphmap.graph.keys import CAL_KEY, turn_on_key
 from graphmap.graph.options import GraphOptions
 from graphmap.rundata import Run
 
 log = logging.getLogger(__name__)
 
-CAL_KEY = C(0)
 _SCALAR = gtsam.noiseModel.mEstimator.Base.ReweightScheme.Scalar
 
 
@@ -161,6 +164,43 @@ def stillness(t_kf_s: np.ndarray, windows, margin_s: float) -> np.ndarray:
     return out
 
 
+def imu_params(cfg, o: GraphOptions, g_m_per_s2: float, omega_ie_n: np.ndarray):
+    """gtsam preintegration parameters from run.yaml's IMU (``cfg``: RunConfig): white
+    noise densities, Earth rate, and with the random-walk bias model its densities (a
+    Gauss-Markov of stationary sigma s and correlation time tau is driven by white noise of
+    density s sqrt(2 / tau); ``bias_random_walk_scale`` multiplies them)."""
+    imu = cfg.imu
+    gauss_markov = o.bias_model == "gauss-markov"
+    p = (gtsam.PreintegrationParams if gauss_markov else gtsam.PreintegrationCombinedParams).MakeSharedU(g_m_per_s2)
+    s = o.imu_noise_scale
+    p.setAccelerometerCovariance(np.eye(3) * max(s * imu.accel_noise_m_per_s2_rthz, 1e-7) ** 2)
+    p.setGyroscopeCovariance(np.eye(3) * max(s * imu.gyro_noise_rad_per_s_rthz, 1e-8) ** 2)
+    p.setIntegrationCovariance(np.eye(3) * o.imu_integration_sigma_m_per_s_rthz ** 2)
+    if not gauss_markov:
+        tau = imu.bias_correlation_time_s
+        rw_a = o.bias_random_walk_scale * imu.accel_bias_instability_m_per_s2 * np.sqrt(2.0 / tau)
+        rw_g = o.bias_random_walk_scale * imu.gyro_bias_instability_rad_per_s * np.sqrt(2.0 / tau)
+        p.setBiasAccCovariance(np.eye(3) * max(rw_a, 1e-7) ** 2)
+        p.setBiasOmegaCovariance(np.eye(3) * max(rw_g, 1e-9) ** 2)
+    p.setOmegaCoriolis(np.asarray(omega_ie_n, float))
+    return p
+
+
+def new_preintegration(params, o: GraphOptions, bias: gtsam.imuBias.ConstantBias):
+    """An empty gtsam preintegration of the bias model's kind (``imu_params``' params)."""
+    if o.bias_model == "gauss-markov":
+        return gtsam.PreintegratedImuMeasurements(params, bias)
+    return gtsam.PreintegratedCombinedMeasurements(params, bias)
+
+
+def bias_process(cfg, o: GraphOptions) -> bias_factors.GaussMarkovBias:
+    """The in-run bias's Gauss-Markov model from run.yaml (``bias_random_walk_scale`` on its sigmas)."""
+    imu = cfg.imu
+    return bias_factors.GaussMarkovBias.from_instability(
+        o.bias_random_walk_scale * imu.accel_bias_instability_m_per_s2,
+        o.bias_random_walk_scale * imu.gyro_bias_instability_rad_per_s, imu.bias_correlation_time_s)
+
+
 class GraphBuilder:
     """Preprocesses a run (keyframes, preintegration, odometer increments, initial
     values) and produces its factors keyframe by keyframe."""
@@ -252,6 +292,7 @@ class GraphBuilder:
 
         # --- IMU preintegration (gtsam) ------------------------------------------------------
         self.imu_params = self._imu_params()
+        self.bias_process = bias_process(cfg, o)
         self.pims = self._gtsam_preintegration()
         self._alignment = alignment
         self.wheel_batch = self._wheel_batch()
@@ -322,29 +363,20 @@ class GraphBuilder:
         return GnssPrior(name, k, np.asarray(p_n_m, float), np.asarray(sigma_enu_m, float))
 
     def _imu_params(self):
-        imu = self.run.config.imu
-        o = self.options
-        p = gtsam.PreintegrationCombinedParams.MakeSharedU(-self.g_n[2])
-        s = o.imu_noise_scale
-        p.setAccelerometerCovariance(np.eye(3) * max(s * imu.accel_noise_m_per_s2_rthz, 1e-7) ** 2)
-        p.setGyroscopeCovariance(np.eye(3) * max(s * imu.gyro_noise_rad_per_s_rthz, 1e-8) ** 2)
-        p.setIntegrationCovariance(np.eye(3) * o.imu_integration_sigma_m_per_s_rthz ** 2)
-        tau = imu.bias_correlation_time_s
-        rw_a = o.bias_random_walk_scale * imu.accel_bias_instability_m_per_s2 * np.sqrt(2.0 / tau)
-        rw_g = o.bias_random_walk_scale * imu.gyro_bias_instability_rad_per_s * np.sqrt(2.0 / tau)
-        p.setBiasAccCovariance(np.eye(3) * max(rw_a, 1e-7) ** 2)
-        p.setBiasOmegaCovariance(np.eye(3) * max(rw_g, 1e-9) ** 2)
-        p.setOmegaCoriolis(self.omega_ie_n)
-        return p
+        return imu_params(self.run.config, self.options, -self.g_n[2], self.omega_ie_n)
+
+    def new_preintegration(self):
+        """An empty gtsam preintegration about the nominal biases, of the bias model's kind."""
+        return new_preintegration(self.imu_params, self.options,
+                                  gtsam.imuBias.ConstantBias(self.accel_bias_hat, self.gyro_bias_hat))
 
     def _gtsam_preintegration(self):
         imu = self.run.imu
-        bias = gtsam.imuBias.ConstantBias(self.accel_bias_hat, self.gyro_bias_hat)
         pims = []
         t = imu.t_s
         acc, gyr = self.f_hold_b, self.omega_hold_b
         for i0, i1 in zip(self.kf_index[:-1], self.kf_index[1:]):
-            pim = gtsam.PreintegratedCombinedMeasurements(self.imu_params, bias)
+            pim = self.new_preintegration()
             for m in range(i0, i1):
                 pim.integrateMeasurement(acc[m], gyr[m], t[m + 1] - t[m])
             pims.append(pim)
@@ -364,6 +396,11 @@ class GraphBuilder:
         self.wheel_batch.prepare(values)
 
     # --- factors and values ----------------------------------------------------------------
+    @property
+    def turn_on_key(self) -> int:
+        """The key of this pass's turn-on bias (Gauss-Markov bias model)."""
+        return turn_on_key(self.key_offset)
+
     def keys(self):
         """The key functions (X, V, B, Q) of this builder's keyframes (``key_offset`` added)."""
         if not self.key_offset:
@@ -400,18 +437,28 @@ class GraphBuilder:
         st = stage or self.final_stage()
         q_states = st.quantisation == "state"
         g = gtsam.NonlinearFactorGraph()
+        gauss_markov = o.bias_model == "gauss-markov"
         if k == 0:
             sig_b = np.array([o.accel_bias_prior_sigma_m_per_s2] * 3 + [o.gyro_bias_prior_sigma_rad_per_s] * 3)
+            # the prior is on the turn-on bias (Gauss-Markov) or on the first keyframe's (random walk)
             g.add(gtsam.PriorFactorConstantBias(
-                B(0), gtsam.imuBias.ConstantBias(self.accel_bias_hat, self.gyro_bias_hat),
+                self.turn_on_key if gauss_markov else B(0),
+                gtsam.imuBias.ConstantBias(self.accel_bias_hat, self.gyro_bias_hat),
                 gtsam.noiseModel.Diagonal.Sigmas(sig_b)))
+            if gauss_markov:
+                g.add(bias_factors.start_factor(B(0), self.turn_on_key, self.bias_process))
             g.add(gtsam.PriorFactorVector(CAL_KEY, self.calibration_prior,
                                           gtsam.noiseModel.Diagonal.Sigmas(self.calibration_prior_sigma)))
         if k == self.anchor and o.attitude_prior_sigma_scale > 0:
             g.add(self._attitude_prior(k))
         if k > 0:
             i = k - 1
-            g.add(gtsam.CombinedImuFactor(X(i), V(i), X(k), V(k), B(i), B(k), self.pims[i]))
+            if gauss_markov:
+                g.add(gtsam.ImuFactor(X(i), V(i), X(k), V(k), B(i), self.pims[i]))
+                g.add(bias_factors.step_factor(B(i), B(k), self.turn_on_key, self.bias_process,
+                                               self.pims[i].deltaTij()))
+            else:
+                g.add(gtsam.CombinedImuFactor(X(i), V(i), X(k), V(k), B(i), B(k), self.pims[i]))
             noise = robust(st.kernel, st.threshold,
                            gtsam.noiseModel.Isotropic.Sigma(1, float(self.distance_sigma_m[st.quantisation][i])))
             g.add(odo.distance_factor(X(i), V(i), B(i), CAL_KEY, self.pre[i], self.g_n,
@@ -466,6 +513,8 @@ class GraphBuilder:
             vals.insert(Q(k), np.array([0.5 * self.mpp]))
         if k == 0:
             vals.insert(CAL_KEY, ig.calibration)
+            if self.options.bias_model == "gauss-markov":
+                vals.insert(self.turn_on_key, gtsam.imuBias.ConstantBias(self.accel_bias_hat, self.gyro_bias_hat))
         return vals
 
     def build(self, stage: OdometerStage | None = None) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:

@@ -212,6 +212,7 @@ def turned_values(builder, sol: gtsam.Values, keys, b_rad_per_s: float, a_rad: f
     p_new = np.vstack([np.zeros(3), np.cumsum(turned, axis=0)])
     p_new += p[s0] - p_new[s0]
     e_up = np.array([0.0, 0.0, 1.0])
+    d_gyro = np.zeros(3)
     for k in range(K):
         Rz = gtsam.Rot3.Rz(float(psi[k]))
         pose = sol.atPose3(X(k))
@@ -220,7 +221,12 @@ def turned_values(builder, sol: gtsam.Values, keys, b_rad_per_s: float, a_rad: f
         out.update(V(k), Rz.matrix() @ sol.atVector(V(k)))
         bias = sol.atConstantBias(B(k))
         gyro = bias.gyroscope() - R_new.matrix().T @ e_up * b_rad_per_s
+        d_gyro += gyro - bias.gyroscope()
         out.update(B(k), gtsam.imuBias.ConstantBias(bias.accelerometer(), gyro))
+    turn_on = builder.turn_on_key
+    if out.exists(turn_on):  # the Gauss-Markov model's turn-on bias: the mean change
+        c = sol.atConstantBias(turn_on)
+        out.update(turn_on, gtsam.imuBias.ConstantBias(c.accelerometer(), c.gyroscope() + d_gyro / K))
     shift = float(np.max(np.hypot(*(p_new - p)[:, :2].T)))
     return out, shift
 

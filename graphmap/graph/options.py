@@ -77,10 +77,16 @@ class GraphOptions:
     GraphBuilder.quantisation_guess. At the true states of a simulated run the increments
     still scatter 1.6-1.9 sigma RMS, from the simulated IMU scale-factor and misalignment
     errors that run.yaml's IMU model does not describe; the quantisation states absorb it.)"""
-    nonholonomic_sigma_m_per_s: float = 0.01
-    """Sideways / vertical velocity of the wheel contact in the odometer frame
-    (1-sigma, a probe centred in a pipe); the displacement sigma over an interval
-    is this x the interval."""
+    nonholonomic_sigma_m_per_s: float = 0.003
+    """Sideways / vertical velocity of the IMU point in the odometer frame (1-sigma, a
+    probe centred in a pipe); the displacement sigma over an interval is this x the
+    interval. A probe's axis tilts against the pipe's within its play (the simulator's
+    ``hand_pull.probe_tilt_deg``): 0.2 deg at 0.3 m/s is ~1 mm/s sideways, correlated
+    over ~10 s, i.e. ~3 mm/s per independent 1 s interval. The earlier 0.01 threw away
+    what the constraint says about the mount angles: on the 400 m field pass with the
+    roll drifting 45 deg, a mount-heading error becomes a tilt: max height error on seeds
+    1 / 2 / 3 was 0.059 / 0.070 / 0.446 m at 0.01, 0.033 / 0.030 m at 0.003 and 0.026 m
+    (seed 3) at 0.002 (sample_runs/benchmarks/height_field.md)."""
     nonholonomic_point: str = "imu"
     """Which point has no sideways/vertical motion in the odometer frame (x_o = R_bo e_x,
     the mount angles being states): "imu" - the IMU point (the probe moves along its
@@ -114,10 +120,20 @@ class GraphOptions:
     imu_noise_scale: float = 1.0
     """Multiplies run.yaml's IMU white-noise densities (1: as declared; small values
     model a noiseless IMU, e.g. a simulator's ideal=True run)."""
+    bias_model: str = "random-walk"
+    """How the IMU bias may change during the pass. ``gauss-markov``: a turn-on constant
+    (prior: ``*_bias_prior_sigma_*``) plus an in-run first-order Gauss-Markov part of
+    run.yaml's stationary sigmas (``*_bias_instability_*``) and ``bias_correlation_time_s``
+    (``graphmap.factors.bias``; the in-run part stays within its sigma however long the
+    pass). ``random-walk``: gtsam's CombinedImuFactor, a random walk of the Gauss-Markov's
+    short-term density s sqrt(2 / tau), unbounded (5.4 x s after 1463 s at tau 100 s).
+    random-walk stays the default: on the passes measured the Gauss-Markov model moved
+    the errors by less than their seed-to-seed spread, and it makes fg-isam2's updates
+    ~1.7x slower (the chained turn-on bias: 6 more states per keyframe); see
+    sample_runs/benchmarks/height_field.md."""
     bias_random_walk_scale: float = 1.0
-    """Multiplies the bias random-walk densities derived from run.yaml: a first-order
-    Gauss-Markov bias of stationary sigma s and correlation time tau is driven by
-    white noise of density s sqrt(2 / tau); used as a random walk of that density."""
+    """Multiplies the in-run bias sigmas derived from run.yaml: the Gauss-Markov's
+    stationary sigmas, or (random-walk model) the random walk's density s sqrt(2 / tau)."""
     imu_integration_sigma_m_per_s_rthz: float = 1e-4
     """gtsam's integration uncertainty (continuous-time, position)."""
     accel_bias_prior_sigma_m_per_s2: float = 0.01
@@ -242,6 +258,8 @@ class GraphOptions:
                              f"{', '.join(QUANTISATION)}")
         if self.imu_samples not in ("instant", "average"):
             raise ValueError(f"imu_samples: {self.imu_samples!r} is not instant or average")
+        if self.bias_model not in ("gauss-markov", "random-walk"):
+            raise ValueError(f"bias_model: {self.bias_model!r} is not gauss-markov or random-walk")
         if self.joint_events not in ("auto", "shocks", "bends"):
             raise ValueError(f"joint_events: {self.joint_events!r} is not auto, shocks or bends")
         if self.nonholonomic_point not in ("imu", "wheel"):

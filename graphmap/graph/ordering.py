@@ -37,5 +37,6 @@ def chronological_ordering(key_functions, n_keyframes: int, values: gtsam.Values
 
 
 def pass_ordering(builder, values: gtsam.Values, cal_key: int) -> gtsam.Ordering:
-    """``chronological_ordering`` of a builder's keyframes (X, V, B, Q), the calibration last."""
-    return chronological_ordering(builder.keys(), builder.n_keyframes, values, [cal_key])
+    """``chronological_ordering`` of a builder's keyframes (X, V, B, Q), the run's single
+    variables last: the turn-on bias (if present) and the calibration."""
+    return chronological_ordering(builder.keys(), builder.n_keyframes, values, [builder.turn_on_key, cal_key])

@@ -367,7 +367,7 @@ def refine(builder, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, opt
         g2 = gtsam.NonlinearFactorGraph(graph)
         g2.push_back(pf_st.graph)
         res = optimize(g2, values, o.lm_settings(builder.n_keyframes), prepare=builder.prepare,
-                       ordering=pass_ordering(builder, values, cal_key), last_keys=[cal_key],
+                       ordering=pass_ordering(builder, values, cal_key), last_keys=[builder.turn_on_key, cal_key],
                        name=f"LM pipe factors {kernel}")
         values = res.values
         records.append(res.stage("pipe factors", factors=pf_st.graph.size(), kernel=kernel,

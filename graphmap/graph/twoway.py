@@ -38,6 +38,7 @@ from graphmap.factors.straightness import perpendicular_basis, point_on_line_fac
 from graphmap.graph import make_builder, solve_pass_stages, trajectory_from_solution
 from graphmap.graph import pipefactors as _pipe
 from graphmap.graph.builder import CAL_KEY, GraphBuilder
+from graphmap.graph.keys import value_of
 from graphmap.graph.options import GraphOptions
 from graphmap.results import TrajectoryEstimate
 from graphmap.rundata import Run
@@ -122,7 +123,7 @@ def estimate_two_way(run_a: Run, run_b: Run, options: GraphOptions | None = None
     values = gtsam.Values(sa)
     for key in sb.keys():
         if key != CAL_KEY:
-            values.insert(key, _value(sb, key))
+            values.insert(key, value_of(sb, key))
     Xa, _, _ = _pipe.keys_of(ba)
     Xb, _, _ = _pipe.keys_of(bb)
 
@@ -146,17 +147,6 @@ def estimate_two_way(run_a: Run, run_b: Run, options: GraphOptions | None = None
                      f"A's ({x_ab + x_ba} gated out; lengths A {La:.2f} m, B {Lb:.2f} m); {res.iterations} LM "
                      f"iterations, error {res.initial_error:.4g} -> {res.final_error:.4g}")
     return _pass_estimate(ba, graph, values, o, notes, t_start, prepare, stages)
-
-
-def _value(values: gtsam.Values, key: int):
-    """A variable of a solution, whatever its type (Pose3, Vector, ConstantBias)."""
-    sym = gtsam.Symbol(key).chr()
-    c = chr(sym)
-    if c == "x":
-        return values.atPose3(key)
-    if c == "b":
-        return values.atConstantBias(key)
-    return values.atVector(key)
 
 
 def _pass_estimate(builder: GraphBuilder, graph, sol, o: GraphOptions, notes, t_start,

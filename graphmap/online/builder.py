@@ -22,20 +22,24 @@ With ``calibration_chain`` (OnlineOptions.calibration_chain) the odometer calibr
 is one variable per keyframe, C(i) for the increments from keyframe i, tied by
 ``C(i) = C(i+1)`` to 1e-6 of its prior sigma - the batch's single C (``CAL_KEY = C(0)``)
 as a chain: a variable in every odometer factor is, in iSAM2, in every clique's
-separator, and each update, re-eliminating it, back-substitutes the whole tree.
-``batch_factor`` maps each such factor back to the batch's own (single C).
+separator, and each update, re-eliminating it, back-substitutes the whole tree. The
+turn-on bias of the Gauss-Markov bias model (``T``, in every bias step) is chained the
+same way: T(i) for the step from keyframe i, ``T(i) = T(i+1)`` to 1e-6 of the in-run
+sigma. ``batch_factor`` maps each such factor back to the batch's own (single C, T).
 """
 
 from __future__ import annotations
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import B, C, Q, V, X
+from gtsam.symbol_shorthand import B, C, Q, T, V, X
 
 from graphmap.config import RunConfig
+from graphmap.factors import bias as bias_factors
 from graphmap.factors import odometer as odo
 from graphmap.geodesy import LocalFrame
 from graphmap.graph.builder import CAL_KEY, GnssPrior, OdometerStage, hold_samples, robust
+from graphmap.graph.keys import value_of
 from graphmap.graph.options import GraphOptions
 from graphmap.online.intervals import StreamIntervals
 from graphmap.rundata import ImuData, OdometerData, Run
@@ -61,6 +65,24 @@ class StreamingBuilder(StreamIntervals):
         """The calibration variable of the odometer increment from keyframe i."""
         return C(i) if self.calibration_chain else CAL_KEY
 
+    def turn_on_key_at(self, i: int) -> int:
+        """The turn-on bias variable of the bias step from keyframe i (Gauss-Markov model)."""
+        return T(i) if self.calibration_chain else self.turn_on_key
+
+    def chain_keys(self, j: int) -> tuple:
+        """Keyframe j's own copies of the run's single variables (the chain: C(j), and T(j)
+        with the Gauss-Markov bias model); () without the chain."""
+        if not self.calibration_chain:
+            return ()
+        return (C(j), T(j)) if self.options.bias_model == "gauss-markov" else (C(j),)
+
+    def single_keys(self) -> tuple:
+        """The run's single variables iSAM2 holds as they are (without the chain: C, and T
+        with the Gauss-Markov bias model); () with the chain."""
+        if self.calibration_chain:
+            return ()
+        return (CAL_KEY, self.turn_on_key) if self.options.bias_model == "gauss-markov" else (CAL_KEY,)
+
     def keyframe_factors(self, k: int, stage: OdometerStage | None = None) -> gtsam.NonlinearFactorGraph:
         """GraphBuilder.keyframe_factors; with the calibration chain, the odometer factors of
         the increment k-1 -> k on C(k-1) instead of C, and the link C(k-1) = C(k)."""
@@ -73,8 +95,22 @@ class StreamingBuilder(StreamIntervals):
         q_states = st.quantisation == "state"
         out = gtsam.NonlinearFactorGraph()
         n_cal = 0
+        turn_on = self.turn_on_key
         for j in range(g.size()):
             f = g.at(j)
+            if turn_on in f.keys() and i > 0:  # the bias step on T: on T(k-1), and the link T(k-1) = T(k)
+                new = bias_factors.step_factor(B(i), B(k), T(i), self.bias_process, self.pims[i].deltaTij())
+                self._batch_version[id(new)] = (new, f)
+                out.add(new)
+                link = gtsam.BetweenFactorConstantBias(
+                    T(i), T(k), gtsam.imuBias.ConstantBias(),
+                    gtsam.noiseModel.Diagonal.Sigmas(CALIBRATION_LINK_SIGMA_SCALE * self.bias_process.sigma_b))
+                self._batch_version[id(link)] = (link, None)
+                out.add(link)
+                continue
+            if turn_on in f.keys():  # T(0) is the batch's T: its factor as it is
+                out.add(f)
+                continue
             if CAL_KEY not in f.keys():
                 out.add(f)
                 continue
@@ -148,8 +184,8 @@ class StreamingBuilder(StreamIntervals):
         vals.insert(X(k), nav.pose())
         vals.insert(V(k), nav.velocity())
         vals.insert(B(k), bias)
-        if self.calibration_chain:
-            vals.insert(C(k), estimate.atVector(C(i)))
+        for key_i, key_k in zip(self.chain_keys(i), self.chain_keys(k)):
+            vals.insert(key_k, value_of(estimate, key_i))
         misfit = 0.0
         if (stage or self.final_stage()).quantisation == "state":
             R = pose.rotation().matrix()
@@ -179,6 +215,9 @@ class StreamingBuilder(StreamIntervals):
                 vals.insert(Q(k), np.array([0.5 * self.mpp]))
             if self.calibration_chain or k == 0:
                 vals.insert(self.cal_key(k), self.initial.calibration)
+            if self.options.bias_model == "gauss-markov" and (self.calibration_chain or k == 0):
+                vals.insert(self.turn_on_key_at(k), gtsam.imuBias.ConstantBias(self.accel_bias_hat,
+                                                                               self.gyro_bias_hat))
         return vals
 
     def set_anchor_position(self, p_n_m: np.ndarray) -> None:

@@ -23,7 +23,7 @@ from gtsam.symbol_shorthand import X
 
 from graphmap.graph import modes as _modes
 from graphmap.graph import pipefactors
-from graphmap.graph.builder import CAL_KEY
+from graphmap.graph.keys import CAL_KEY, value_of
 from graphmap.graph.densify import densify
 from graphmap.graph.ordering import pass_ordering
 from graphmap.graph.solution import keyframe_states, odometer_calibration, odometer_weights, with_downweighted
@@ -34,19 +34,19 @@ METHOD = "fg-isam2"
 
 
 def batch_graph(session, builder) -> tuple[list, gtsam.Values]:
-    """fg-batch's factors for the live ones (one calibration C: the chain C(i) = C(i+1)
-    dropped, every odometer factor back on C) and the current estimate with C's; the
-    builder is switched to the single C."""
+    """fg-batch's factors for the live ones (one calibration C and turn-on bias T: the
+    chains C(i) = C(i+1), T(i) = T(i+1) dropped, every factor back on C and T) and the
+    current estimate with C's and T's; the builder is switched to the single C and T."""
     factors = [g for g in (builder.batch_factor(f) for f in session.live_factors()) if g is not None]
     est = session.isam.calculateBestEstimate()
     out = gtsam.Values()
+    builder.calibration_chain = False
+    keep = set(builder.single_keys())  # the batch's single C and T: keyframe 0's in the chain
     for key in est.keys():
         c = chr(gtsam.Symbol(key).chr())
-        if c == "c" and key != CAL_KEY:
+        if c in "ct" and key not in keep:
             continue
-        out.insert(key, est.atPose3(key) if c == "x" else est.atConstantBias(key) if c == "b"
-                   else est.atVector(key))
-    builder.calibration_chain = False
+        out.insert(key, value_of(est, key))
     return factors, out
 
 

@@ -26,6 +26,7 @@ from graphmap.alignment import occupation_time_s
 from graphmap.factors import control_point as cp_factors
 from graphmap.factors import gnss as gnss_factors
 from graphmap.graph.builder import GnssPrior
+from graphmap.graph.keys import value_of
 from graphmap.online.buffers import EPS_T, StreamBuffers
 from graphmap.rundata import GnssFix
 
@@ -161,6 +162,6 @@ class FixBook:
             rotated.insert(V(j), Rz @ np.asarray(est.atVector(V(j)), float))
             rotated.insert(B(j), est.atConstantBias(B(j)))
             positions.append(p)
-        for j in range(K) if b.calibration_chain else (0,):
-            rotated.insert(b.cal_key(j), est.atVector(b.cal_key(j)))
+        for key in b.single_keys() + tuple(k for j in range(K) for k in b.chain_keys(j)):
+            rotated.insert(key, value_of(est, key))
         return rotated, positions

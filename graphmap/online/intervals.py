@@ -26,13 +26,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import gtsam
 import numpy as np
 
 from graphmap.config import RunConfig
 from graphmap.factors import odometer as odo
 from graphmap.geodesy import LocalFrame
-from graphmap.graph.builder import GnssPrior, GraphBuilder, hold_samples, increment_sigmas_m
+from graphmap.graph.builder import GnssPrior, GraphBuilder, bias_process, hold_samples, increment_sigmas_m
 from graphmap.graph.options import GraphOptions
 from graphmap.online.preint import preintegrate_intervals, rotation_chains
 
@@ -81,6 +80,7 @@ class StreamIntervals(GraphBuilder):
         self.accel_bias_hat = np.zeros(3)
         self.mpp = config.odometer.metres_per_pulse
         self.imu_params = self._imu_params()
+        self.bias_process = bias_process(config, o)
         # per keyframe
         self.kf_index: list[int] = []
         self.t_kf_list: list[float] = []
@@ -183,8 +183,7 @@ class StreamIntervals(GraphBuilder):
         """Record one interval: its wheel preintegration ``pre`` (``_intervals``), the gtsam
         preintegration of (f_hold, omega_hold), the odometer increment to ``count_end``."""
         self.pre.append(pre)
-        pim = gtsam.PreintegratedCombinedMeasurements(
-            self.imu_params, gtsam.imuBias.ConstantBias(self.accel_bias_hat, self.gyro_bias_hat))
+        pim = self.new_preintegration()
         dts = np.diff(t)
         for m in range(len(dts)):
             pim.integrateMeasurement(f_hold[m], omega_hold[m], float(dts[m]))

@@ -31,8 +31,9 @@ class OnlineOptions:
     """V [m/s]: 1 mm/s moves a 1 s increment by 1 mm, half its sigma (measured: 1e-2
     lets stale Tukey weights bend the final answer by 3.5 cm)."""
     relinearize_bias: float = 1e-3
-    """B (accelerometer [m/s^2] and gyro [rad/s] alike): gtsam's IMU factor corrects bias
-    changes to first order itself, the odometer factors are linear in the bias."""
+    """B and the turn-on bias T (accelerometer [m/s^2] and gyro [rad/s] alike): gtsam's IMU
+    factor corrects bias changes to first order itself, the odometer factors and the bias
+    process are linear in the bias."""
     relinearize_calibration: float = 2e-3
     """C = [k, mount pitch, mount heading]: one variable in every odometer factor, so
     relinearising it relinearises the whole graph. 2e-3 moves a 0.5 m increment by 1 mm

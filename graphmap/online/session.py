@@ -20,14 +20,14 @@ import logging
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import B, C, Q, V, X
+from gtsam.symbol_shorthand import B, Q, V, X
 
-from graphmap.graph.builder import CAL_KEY
+from graphmap.graph.keys import value_of
 from graphmap.online.options import OnlineOptions
 
 log = logging.getLogger(__name__)
 
-_KF_LETTERS = frozenset(ord(c) for c in "xvbqc")
+_KF_LETTERS = frozenset(ord(c) for c in "xvbqct")
 
 
 def merge(base: gtsam.Values, extra: gtsam.Values) -> gtsam.Values:
@@ -36,14 +36,13 @@ def merge(base: gtsam.Values, extra: gtsam.Values) -> gtsam.Values:
     missing = gtsam.Values()
     for key in extra.keys():
         if not out.exists(key):
-            missing.insert(key, extra.atPose3(key) if gtsam.Symbol(key).chr() == ord("x") else
-                           extra.atConstantBias(key) if gtsam.Symbol(key).chr() == ord("b") else extra.atVector(key))
+            missing.insert(key, value_of(extra, key))
     out.insert(missing)
     return out
 
 
 def oldest_keyframe(f) -> int:
-    """The oldest keyframe index among a factor's variables (chained C(i) count as keyframe i)."""
+    """The oldest keyframe index among a factor's variables (chained C(i), T(i) count as keyframe i)."""
     idx = [gtsam.Symbol(k).index() for k in f.keys() if gtsam.Symbol(k).chr() in _KF_LETTERS]
     return min(idx) if idx else 1 << 60
 
@@ -78,6 +77,7 @@ class IsamSession:
         th.insert(("x", np.array([o.relinearize_rot_rad] * 3 + [o.relinearize_pos_m] * 3)))
         th.insert(("v", np.full(3, o.relinearize_vel_m_per_s)))
         th.insert(("b", np.full(6, o.relinearize_bias)))
+        th.insert(("t", np.full(6, o.relinearize_bias)))  # the turn-on bias (graphmap.graph.keys)
         th.insert(("c", np.full(3, o.relinearize_calibration)))
         th.insert(("q", np.full(1, o.relinearize_pulse_fraction_m)))
         p.setRelinearizeThreshold(th)
@@ -192,7 +192,7 @@ class IsamSession:
 
     def update_params(self, values: gtsam.Values | None = None, full: bool = True) -> gtsam.ISAM2UpdateParams:
         """ISAM2UpdateParams giving iSAM2 the elimination order of a keyframe's update
-        (OnlineOptions.chronological_ordering): keyframes in time order, C last.
+        (OnlineOptions.chronological_ordering): keyframes in time order, C and T last.
 
         gtsam hands the groups to CCOLAMD, which needs each group number below the number of
         variables it orders - the re-eliminated ones, not known in advance. So the groups count
@@ -216,16 +216,18 @@ class IsamSession:
         groups = gtsam.KeyGroupMap()
         marked = gtsam.KeyList()
         for j in range(j0, K):
-            for key in (X(j), V(j), B(j), Q(j), C(j)):
+            for key in (X(j), V(j), B(j), Q(j)) + self.builder.chain_keys(j):
                 old = theta is not None and theta.exists(key)
                 if old or new.exists(key):
                     groups.insert2(key, j - j0)
                     if old:
                         marked.push_back(key)
-        if not self.builder.calibration_chain:
-            groups.insert2(CAL_KEY, K - j0)
-            if theta is not None and theta.exists(CAL_KEY):
-                marked.push_back(CAL_KEY)
+        # the run's single variables last: C (without the chain) and the turn-on bias T
+        for key in self.builder.single_keys():
+            if (theta is not None and theta.exists(key)) or new.exists(key):
+                groups.insert2(key, K - j0)
+                if theta is not None and theta.exists(key):
+                    marked.push_back(key)
         up.constrainedKeys = groups
         if marked.size():
             up.extraReelimKeys = marked
@@ -240,13 +242,13 @@ class IsamSession:
         q = b.final_stage().quantisation == "state"
         while self.n_frozen < len(t) and t[self.n_frozen] < limit:
             j = self.n_frozen
-            for key in (X(j), V(j), B(j)) + ((Q(j),) if q else ()) + ((C(j),) if b.calibration_chain else ()):
+            for key in (X(j), V(j), B(j)) + ((Q(j),) if q else ()) + b.chain_keys(j):
                 self.frozen.push_back(key)
             self.n_frozen += 1
 
     def _kf_keys(self, j: int) -> tuple:
         q = self.builder.final_stage().quantisation == "state"
-        return (X(j), V(j), B(j)) + ((Q(j),) if q else ()) + (C(j),)
+        return (X(j), V(j), B(j)) + ((Q(j),) if q else ()) + self.builder.chain_keys(j)
 
     def _frozen_keys(self) -> gtsam.KeyList:
         """The frozen keys still in iSAM2 (marginalised ones are gone)."""
@@ -305,9 +307,9 @@ class IsamSession:
         variables, 2 us at 500)."""
         b = self.builder
         q = b.final_stage().quantisation == "state"
-        keys = [] if b.calibration_chain else [CAL_KEY]
+        keys = list(b.single_keys())
         for j in range(max(first, 0), last + 1):
-            keys.extend((X(j), V(j), B(j)) + ((Q(j),) if q else ()) + ((C(j),) if b.calibration_chain else ()))
+            keys.extend((X(j), V(j), B(j)) + ((Q(j),) if q else ()) + b.chain_keys(j))
         return self.isam.calculateEstimate(keys)
 
     def marginal(self, key: int) -> np.ndarray | None:

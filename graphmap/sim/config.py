@@ -120,6 +120,8 @@ class SimConfig:
     joint_shocks: SimJointShocks | None = None  # jolts in the accelerometer at the joints (every pipe_section_m)
     stops: tuple[SimStop, ...] = ()  # intermediate stops in each pull (timeline.stops)
     straight_sections: bool | None = None  # written to run.yaml: the pipe is laid as straight lengths
+    probe_tilt_rad: float = 0.0  # 1-sigma of the probe's axis against the pipe's (pitch, yaw), sim.kinematics.ProbeTilt
+    probe_tilt_wavelength_m: float = 5.0  # its typical wavelength along the pipe
 
     def with_length_scaled(self, factor: float) -> "SimConfig":
         """The same pipe with every piece's length multiplied (e.g. a 1 km version)."""
@@ -193,6 +195,8 @@ def _parse(root: Section) -> SimConfig:
     roll0 = hp.number("roll_start_sigma_deg", 10.0, minimum=0.0) * DEG_TO_RAD
     roll_drift = hp.number("roll_drift_deg", 0.0) * DEG_TO_RAD
     roll_wobble = hp.number("roll_wobble_deg", 0.0, minimum=0.0) * DEG_TO_RAD
+    tilt = hp.number("probe_tilt_deg", 0.0, minimum=0.0) * DEG_TO_RAD
+    tilt_wavelength = hp.number("probe_tilt_wavelength_m", 5.0, positive=True)
     hp.finish()
 
     return_pass = root.take("return_pass", False, kind=bool)
@@ -270,7 +274,7 @@ def _parse(root: Section) -> SimConfig:
     return SimConfig(name, lat, lon, h, heading, pitch, tuple(pieces), still_start, still_end, speed,
                      imu_rate, odo_rate, osc_a, osc_hz, jerks, jerk_v, jerk_w, roll0, roll_drift, roll_wobble,
                      return_pass, imu, odometer, gnss, crs, marker_spacing, truth_spacing, declare, control_every, section_m,
-                     shocks, tuple(stops), straight)
+                     shocks, tuple(stops), straight, probe_tilt_rad=tilt, probe_tilt_wavelength_m=tilt_wavelength)
 
 
 def _calibration(od: Section) -> str:

@@ -14,6 +14,12 @@ the pipe tangent and rolls about it as a function of time. The IMU is fixed in
 the probe with the mount misalignment (thesis Section 5.4, Eq. 5.53):
 ``R_nb = R_no R_bo^T`` with ``R_bo = R_bo_from_mount(pitch, heading)``, so the IMU's
 own x axis is tilted from the direction of travel by the mount angles.
+
+A probe is shorter than the pipe is wide is round: within the clearance its axis
+pitches and yaws against the pipe's while it moves along the pipe (``ProbeTilt``,
+a function of chainage). Then ``R_no = R_pipe R_tilt`` and the probe's velocity has a
+small sideways / vertical component in its own frame: what a non-holonomic constraint
+that assumes none gets wrong in the field.
 """
 
 from __future__ import annotations
@@ -39,8 +45,51 @@ class TrueStates:
     omega_nb_b_rad_per_s: np.ndarray
 
 
+@dataclass(frozen=True)
+class ProbeTilt:
+    """The probe's axis against the pipe's, pitch and yaw (about the probe's y and z),
+    each a sum of sinusoids in chainage: ``a(s) = sum_i amp_i sin(2 pi s / lambda_i + phase_i)``.
+    ``draw`` gives each angle a 1-sigma of ``sigma_rad`` over wavelengths spread
+    log-uniformly about ``wavelength_m`` (x0.5 to x2): smooth, bounded, and varying along
+    the pass, so a constant mount misalignment cannot absorb it."""
+
+    amp_rad: np.ndarray  # (2, n) pitch, yaw
+    wavelength_m: np.ndarray  # (2, n)
+    phase_rad: np.ndarray  # (2, n)
+
+    @staticmethod
+    def draw(sigma_rad: float, wavelength_m: float, rng: np.random.Generator, n: int = 6) -> "ProbeTilt":
+        lam = wavelength_m * np.exp(rng.uniform(np.log(0.5), np.log(2.0), (2, n)))
+        return ProbeTilt(np.full((2, n), sigma_rad * np.sqrt(2.0 / n)), lam, rng.uniform(0, 2 * np.pi, (2, n)))
+
+    def angles(self, s_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(angles (N, 2) [pitch, yaw], their derivatives d/ds (N, 2)) at chainages s."""
+        k = 2 * np.pi / self.wavelength_m  # (2, n)
+        arg = np.asarray(s_m, float)[:, None, None] * k + self.phase_rad  # (N, 2, n)
+        return np.sum(self.amp_rad * np.sin(arg), axis=2), np.sum(self.amp_rad * k * np.cos(arg), axis=2)
+
+
+def _tilt_rotation(pitch: np.ndarray, yaw: np.ndarray, pitch_rate: np.ndarray,
+                   yaw_rate: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """R_tilt = Rz(yaw) Ry(pitch) (probe from pipe frame, FRD axes) and its body rate
+    R_tilt^T d/dt R_tilt = Ry(pitch)^T [0, 0, yaw_rate] + [0, pitch_rate, 0]."""
+    cp, sp, cy, sy = np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    R = np.empty(np.shape(pitch) + (3, 3))
+    R[..., 0, 0] = cy * cp
+    R[..., 0, 1] = -sy
+    R[..., 0, 2] = cy * sp
+    R[..., 1, 0] = sy * cp
+    R[..., 1, 1] = cy
+    R[..., 1, 2] = sy * sp
+    R[..., 2, 0] = -sp
+    R[..., 2, 1] = 0.0
+    R[..., 2, 2] = cp
+    omega = np.stack([-sp * yaw_rate, pitch_rate, cp * yaw_rate], axis=-1)
+    return R, omega
+
+
 def true_states(pipe: PipeGeometry, motion: Motion, t_s: np.ndarray, mount_pitch_rad: float = 0.0,
-                mount_heading_rad: float = 0.0) -> TrueStates:
+                mount_heading_rad: float = 0.0, tilt: ProbeTilt | None = None) -> TrueStates:
     s, sdot, sddot = motion.chainage(t_s)
     heading, pitch, dheading, dpitch = pipe.angles(s)
     roll, roll_rate = motion.roll(t_s)
@@ -56,6 +105,11 @@ def true_states(pipe: PipeGeometry, motion: Motion, t_s: np.ndarray, mount_pitch
         pdot * np.cos(roll) + hdot * np.sin(roll) * np.cos(pitch),
         -pdot * np.sin(roll) + hdot * np.cos(roll) * np.cos(pitch),
     ], axis=-1)
+    if tilt is not None:  # the probe's axis against the pipe's (ProbeTilt)
+        ang, dang = tilt.angles(s)
+        R_t, omega_t = _tilt_rotation(ang[:, 0], ang[:, 1], dang[:, 0] * sdot, dang[:, 1] * sdot)
+        R_no = R_no @ R_t
+        omega_no_o = np.einsum("nji,nj->ni", R_t, omega_no_o) + omega_t
     R_bo = R_bo_from_mount(mount_pitch_rad, mount_heading_rad)
     R = R_no @ R_bo.T
     omega = omega_no_o @ R_bo.T  # omega_nb_b = R_bo omega_no_o (R_bo is constant; v_b = R_bo v_o)

@@ -16,7 +16,7 @@ from graphmap.geodesy import LocalFrame, enu_to_ned, euler_from_R_nb
 from graphmap.rundata import (GnssFix, ImuData, Markers, OdometerData, Run, SimulationTruth, TruthCentreline,
                               TruthTrajectory)
 from graphmap.sim.config import CALIBRATIONS, UNCALIBRATED_K_RANGE, SimConfig, SimImuErrors, SimOdometer
-from graphmap.sim.kinematics import TrueStates, exact_imu, true_states
+from graphmap.sim.kinematics import ProbeTilt, TrueStates, exact_imu, true_states
 from graphmap.sim.motion import Motion, PullProfile, shift_past_stops, stop_windows
 from graphmap.sim.pipe import PipeGeometry
 from graphmap.sim.sensors import ImuErrorDraw, corrupt_imu, draw_imu_errors, odometer_counts, wheel_speed_o
@@ -152,7 +152,11 @@ def _pass(c: _Common, pipe: PipeGeometry, t0_s: float, slips_s, name: str,
     t_imu_local = np.arange(n_imu) / cfg.imu_rate_hz
     log.info("%s: motion over %.0f s; true states at %d IMU epochs (%.1f s)", name, t_local_end, n_imu,
              time.perf_counter() - started)
-    states = true_states(pipe, motion, t_imu_local, c.mount_pitch_rad, c.mount_heading_rad)
+    # the probe's tilt in the pipe, from its own stream (the seed's other draws stay as they were)
+    tilt = (None if c.ideal or cfg.probe_tilt_rad <= 0 else
+            ProbeTilt.draw(cfg.probe_tilt_rad, cfg.probe_tilt_wavelength_m,
+                           np.random.default_rng(rng.bit_generator.seed_seq.spawn(1)[0])))
+    states = true_states(pipe, motion, t_imu_local, c.mount_pitch_rad, c.mount_heading_rad, tilt)
     omega_b, f_b = exact_imu(states, c.frame)
     if joints_m is not None and len(joints_m) and cfg.joint_shocks is not None:
         f_b = _add_joint_shocks(f_b, t_imu_local, motion, joints_m, cfg.joint_shocks)
@@ -167,7 +171,7 @@ def _pass(c: _Common, pipe: PipeGeometry, t0_s: float, slips_s, name: str,
     if np.array_equal(t_odo_local, t_imu_local):  # the same epochs: the same states (not computed twice)
         odo_states = states
     else:
-        odo_states = true_states(pipe, motion, t_odo_local, c.mount_pitch_rad, c.mount_heading_rad)
+        odo_states = true_states(pipe, motion, t_odo_local, c.mount_pitch_rad, c.mount_heading_rad, tilt)
     speed = wheel_speed_o(odo_states, cfg.odometer.lever_arm_b_m, c.mount_pitch_rad, c.mount_heading_rad)
     counts = odometer_counts(t_odo_local, speed, cfg.odometer.metres_per_pulse, c.k_true,
                              0.0 if c.ideal else cfg.odometer.velocity_noise_m_per_s,

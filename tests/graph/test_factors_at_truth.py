@@ -55,6 +55,8 @@ def true_keyframe_values(run, builder):
         vals.insert(B(k), gtsam.imuBias.ConstantBias(np.zeros(3), np.zeros(3)))
         vals.insert(Q(k), np.array([q[k]]))
     vals.insert(CAL_KEY, cal)
+    if builder.options.bias_model == "gauss-markov":
+        vals.insert(builder.turn_on_key, gtsam.imuBias.ConstantBias(np.zeros(3), np.zeros(3)))
     return vals, q
 
 
@@ -64,8 +66,9 @@ def ideal_run():
     return simulate(cfg, seed=1, ideal=True).forward
 
 
-def test_every_factor_is_exact_at_the_true_states(ideal_run):
-    b = graph.make_builder(ideal_run, GraphOptions())
+@pytest.mark.parametrize("bias_model", ["random-walk", "gauss-markov"])
+def test_every_factor_is_exact_at_the_true_states(ideal_run, bias_model):
+    b = graph.make_builder(ideal_run, GraphOptions(bias_model=bias_model))
     vals, q = true_keyframe_values(ideal_run, b)
     assert np.all(q > -1e-4) and np.all(q < b.mpp + 1e-4)  # a true uncounted fraction of a pulse
     worst = {}
@@ -77,16 +80,21 @@ def test_every_factor_is_exact_at_the_true_states(ideal_run):
                 continue  # priors: q uniform in [0, mpp), calibration about run.yaml's
             if isinstance(f, (gtsam.PriorFactorPose3, gtsam.PriorFactorConstantBias)):
                 continue  # priors about the coarse alignment (a few mrad off)
-            e = np.abs(np.asarray(f.unwhitenedError(vals)))
+            if isinstance(f, gtsam.LinearContainerFactor):  # the bias process: b = -(whitened error)
+                e = np.abs(np.asarray(f.linearize(vals).jacobian()[1]))
+            else:
+                e = np.abs(np.asarray(f.unwhitenedError(vals)))
             name = type(f).__name__ if not isinstance(f, gtsam.CustomFactor) else f"custom{len(e)}"
             worst[name] = np.maximum(worst.get(name, 0.0), e[:9])
-    # CombinedImuFactor [rot, pos, vel] per 1 s interval (measured 1.5e-5 rad, 5e-5 m, 7e-5 m/s)
-    imu = worst["CombinedImuFactor"]
+    # the IMU factor [rot, pos, vel] per 1 s interval (measured 1.5e-5 rad, 5e-5 m, 7e-5 m/s)
+    imu = worst["ImuFactor" if bias_model == "gauss-markov" else "CombinedImuFactor"]
     assert np.max(imu[:3]) < 5e-5 and np.max(imu[3:6]) < 2e-4 and np.max(imu[6:9]) < 2e-4
     assert worst["custom1"][0] < 2e-4  # distance increment [m] (measured 6e-5)
     assert np.max(worst["custom2"]) < 1e-4  # IMU point across the odometer axes [m] (measured 2.4e-5)
     assert np.max(worst["custom3"]) < 1e-6  # GNSS point with lever arm [m]
     assert np.max(worst["BetweenFactorPose3"]) < 1e-9 and np.max(worst["PriorFactorVector"]) < 1e-9
+    if bias_model == "gauss-markov":  # the bias process: zero biases, zero turn-on
+        assert np.max(worst["LinearContainerFactor"]) < 1e-12
 
 
 def test_wheel_point_form_is_wrong_in_the_bends(ideal_run):

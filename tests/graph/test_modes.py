@@ -12,6 +12,9 @@ import pytest
 from gtsam.symbol_shorthand import B, V, X
 
 from graphmap.graph import modes
+from graphmap.graph.keys import turn_on_key
+
+TURN_ON = turn_on_key(0)
 
 SPEED_M_PER_S = 0.5
 
@@ -71,7 +74,8 @@ def test_turned_values_meet_the_fixes_keep_step_lengths_and_move_the_gyro_bias()
     bias = np.array([1e-4, -2e-4, 3e-4])
     sol, psi = _solution(p, t, psi_mid, bias)
     (b, a), = modes.find_modes(p, t, 0, len(t) - 1)
-    builder = SimpleNamespace(n_keyframes=len(t), t_kf_s=t)
+    builder = SimpleNamespace(n_keyframes=len(t), t_kf_s=t, turn_on_key=TURN_ON)
+    sol.insert(TURN_ON, gtsam.imuBias.ConstantBias(np.array([0.01, 0.0, 0.0]), bias))
     out, shift = modes.turned_values(builder, sol, (X, V, B), b, a, 0)
     q = np.array([out.atPose3(X(k)).translation() for k in range(len(t))])
     np.testing.assert_allclose(q[-1], p[-1], atol=1e-6)  # the exit fix is met again
@@ -91,6 +95,10 @@ def test_turned_values_meet_the_fixes_keep_step_lengths_and_move_the_gyro_bias()
         expected_bias = bias - R_new.matrix().T @ np.array([0.0, 0.0, 1.0]) * b
         np.testing.assert_allclose(out.atConstantBias(B(k)).gyroscope(), expected_bias, atol=1e-15)
         np.testing.assert_allclose(out.atConstantBias(B(k)).accelerometer(), [0.01, 0.0, 0.0])
+    # the turn-on bias (Gauss-Markov model) moves by the keyframes' mean change
+    mean_change = np.mean([out.atConstantBias(B(k)).gyroscope() - bias for k in range(len(t))], axis=0)
+    np.testing.assert_allclose(out.atConstantBias(TURN_ON).gyroscope(), bias + mean_change, atol=1e-15)
+    np.testing.assert_allclose(out.atConstantBias(TURN_ON).accelerometer(), [0.01, 0.0, 0.0])
 
 
 def test_mode_check_weights_the_rival_by_its_likelihood():

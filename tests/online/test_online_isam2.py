@@ -205,3 +205,16 @@ def test_final_estimate_matches_batch_with_control_points_passed_while_moving():
     np.testing.assert_array_equal(est.t_s, batch.t_s)
     d = np.linalg.norm(est.p_n_m - batch.p_n_m, axis=1)
     assert d.max() <= 0.01, f"max {d.max():.4f} m"
+
+
+def test_gauss_markov_bias_model_final_matches_batch(run, tmp_path):
+    """With fg.bias_model gauss-markov the online graph chains the turn-on bias T(i) =
+    T(i+1) (as it chains C) and maps it back to fg-batch's single T for the final: the
+    final estimate is fg-batch's with the same model, to 1 cm at every epoch."""
+    go = graph.GraphOptions(bias_model="gauss-markov")
+    batch_gm = graph.estimate(run, go)
+    est = online.replay(run, tmp_path, graph_options=go)
+    d = np.linalg.norm(est.p_n_m - batch_gm.p_n_m, axis=1)
+    assert d.max() <= 0.01, f"max {d.max():.4f} m"
+    assert abs(est.calibration.scale_error - batch_gm.calibration.scale_error) < 1e-4
+    np.testing.assert_allclose(est.sigma_p_n_m, batch_gm.sigma_p_n_m, atol=1e-3)

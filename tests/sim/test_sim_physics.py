@@ -172,3 +172,35 @@ def test_gyro_is_the_derivative_of_the_attitude_with_mount_angles():
     W = np.swapaxes(st.R_nb, 1, 2) @ dR
     omega_fd = np.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]], axis=1)
     np.testing.assert_allclose(st.omega_nb_b_rad_per_s, omega_fd, atol=1e-8)
+
+
+def test_probe_tilt_keeps_the_gyro_exact_and_gives_the_probe_a_sideways_velocity():
+    """With the probe's axis tilted against the pipe's (ProbeTilt): R^T dR/dt = [omega x]
+    still holds, and the velocity in the probe frame leans by the tilt angles (yaw
+    sideways, pitch vertical), while the path stays on the centreline."""
+    from graphmap.geodesy import R_bo_from_mount
+    from graphmap.sim.kinematics import ProbeTilt, true_states
+    from graphmap.sim.motion import Motion, PullProfile
+    from graphmap.sim.pipe import PipeGeometry
+
+    cfg = load_sim_config(CONFIG)
+    pipe = PipeGeometry(np.zeros(3), cfg.initial_heading_rad, cfg.initial_pitch_rad, cfg.pieces)
+    motion = Motion(PullProfile(30.0, 100.0, pipe.length_m, roll_drift_rad=0.5, roll_wobble_rad=0.05), 160.0)
+    tilt = ProbeTilt.draw(np.radians(0.5), 3.0, np.random.default_rng(4))
+    t = np.arange(31.0, 129.0, 0.37)
+    h = 1e-5
+    st, plus, minus = (true_states(pipe, motion, t + d, 0.05, -0.08, tilt) for d in (0.0, h, -h))
+    dR = (plus.R_nb - minus.R_nb) / (2 * h)
+    W = np.swapaxes(st.R_nb, 1, 2) @ dR
+    omega_fd = np.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]], axis=1)
+    np.testing.assert_allclose(st.omega_nb_b_rad_per_s, omega_fd, atol=1e-8)
+    plain = true_states(pipe, motion, t, 0.05, -0.08)
+    np.testing.assert_allclose(st.p_n_m, plain.p_n_m, atol=1e-12)  # on the centreline
+    R_no = st.R_nb @ R_bo_from_mount(0.05, -0.08)  # R_nb = R_no R_bo^T
+    v_o = np.einsum("nji,nj->ni", R_no, st.v_n_m_per_s)
+    ang, _ = tilt.angles(st.chainage_m)
+    speed = np.linalg.norm(v_o, axis=1)
+    # FRD: a probe yawed right by psi sees the pipe's direction at -psi (v_y < 0); pitched up, v_z > 0
+    np.testing.assert_allclose(np.arcsin(-v_o[:, 1] / speed), ang[:, 1], atol=1e-5)
+    assert np.std(ang[:, 0]) > np.radians(0.1)  # the draw tilts it by about its sigma
+    np.testing.assert_allclose(np.arctan2(v_o[:, 2], v_o[:, 0]), ang[:, 0], atol=1e-5)
