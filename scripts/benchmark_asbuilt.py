@@ -8,7 +8,9 @@ pass, estimate with fg-batch, and compare the curvature over the span at every s
 with the truth's (the same chord curvature on truth.csv, the simulator's geometry, at
 the same chainage). Strain = D/2 x curvature, so its error/sigma is the curvature's.
 The radius is compared where the true curvature is > 5 sigma (elsewhere R = 1/kappa is
-not linear in the error).
+not linear in the error). Diagnostic columns ``*_matched``: the same against the truth's
+curvature through the probe's true positions (truth_trajectory.csv) at the instants of the
+estimate's three span points, i.e. at the same physical points rather than the same chainage.
 
 Violation detector (``--violation-seeds``): the curved bore (configs/curved_bore.yaml)
 with the limits of ``LIMITS`` (min bend radius 20 m; D 0.16 m and max strain 0.004, the
@@ -41,7 +43,7 @@ import pandas as pd
 
 from graphmap import asbuilt as A
 from graphmap.config import PipeConfig
-from graphmap.evaluate import centreline, truth_centreline_enu
+from graphmap.evaluate import centreline, truth_centreline_enu, truth_trajectory_enu
 from graphmap.graph.options import GraphOptions
 from graphmap.pipeline import EstimatorConfig, estimate
 from graphmap.sim import load_sim_config, simulate
@@ -133,6 +135,28 @@ def _components(b: A.BendProfile, cl, est, tc) -> dict:
     return out
 
 
+def _matched(b: A.BendProfile, cl, run) -> dict:
+    """The comparison at the same physical points: the truth's chord curvature through the
+    probe's true positions (truth_trajectory.csv) at the instants of the estimate's three
+    span points (the instants the joint sigma is for, ``asbuilt.chainage_times``), not at
+    the estimate's chainage on truth.csv. On the 1 km pipe the estimate's chainage drifts
+    from the truth's, and at its sharp 2 m bends that shows as curvature error there."""
+    tt = truth_trajectory_enu(run, cl.frame)
+    if tt is None or not len(b.chainage_m):
+        return {}
+    t_pts = np.column_stack([A.chainage_times(cl, b.chainage_m + d) for d in (-0.5 * b.span_m, 0.0, 0.5 * b.span_m)])
+    P = np.stack([np.column_stack([np.interp(t_pts[:, i], tt[0], tt[1][:, ax]) for ax in range(3)])
+                  for i in range(3)], axis=1)
+    kt = A.menger_curvature(P[:, 0], P[:, 1], P[:, 2])
+    sk = b.sigma_curvature_per_m
+    z = (b.curvature_per_m - kt) / sk
+    bend = kt > 5 * sk
+    zr = (b.radius_m[bend] - 1 / kt[bend]) / b.sigma_radius_m[bend]
+    return {"rms_z_curvature_matched": float(np.sqrt(np.nanmean(z ** 2))),
+            "rms_z_radius_matched": float(np.sqrt(np.nanmean(zr ** 2))) if bend.any() else np.nan,
+            "rms_err_curv_matched": float(np.sqrt(np.nanmean((b.curvature_per_m - kt) ** 2)))}
+
+
 def one(config: str, seed: int, variant: str = "as-is", fg: dict | None = None, span_m: float | None = None) -> dict:
     run = simulate(_sim_config(config, variant), seed=seed).forward
     if span_m is not None:  # the joint covariance's band follows the span (graph/joint.py)
@@ -153,10 +177,12 @@ def one(config: str, seed: int, variant: str = "as-is", fg: dict | None = None, 
     sk = b.sigma_curvature_per_m
     row.update({"sigma_source": b.sigma_source, "sigma_nan_stations": int(np.isnan(sk).sum()),
                 # sigma 0: g^T C g <= 0 (clipped), the banded covariance not positive there
-                "sigma_zero_stations": int((sk == 0).sum()), "joint_band": int(est.joint_position_cov.band)})
+                "sigma_zero_stations": int((sk == 0).sum()), "joint_band": int(est.joint_position_cov.band),
+                # graph/joint.py's elimination: "cholesky", or "qr" where Cholesky does not resolve a window
+                "joint_elimination": getattr(est.joint_position_cov, "elimination", None)})
     if (sk == 0).any():  # those stations are left out of the statistics (counted above)
         b = dataclasses.replace(b, sigma_curvature_per_m=np.where(sk > 0, sk, np.nan))
-    row.update({**_consistency(b, kt), **_components(b, cl, est, tc)})
+    row.update({**_consistency(b, kt), **_components(b, cl, est, tc), **_matched(b, cl, run)})
     if Path(config).stem == Path(BORE).stem:
         row.update(_detector(b, kt))
     row["estimate_s"] = dt
@@ -187,8 +213,14 @@ def targets(df: pd.DataFrame) -> list[str]:
     cons = df[df.variant == "as-is"]
     for c, g in cons.groupby("config", sort=False):
         for col, what in (("rms_z_curvature", "RMS(err/σ) strain (= curvature) in 0.7–1.5"),
-                          ("rms_z_radius", "RMS(err/σ) bend radius in 0.7–1.5 (true κ > 5σ)")):
+                          ("rms_z_radius", "RMS(err/σ) bend radius in 0.7–1.5 (true κ > 5σ)"),
+                          ("rms_z_curvature_matched", "RMS(err/σ) curvature in 0.7–1.5, truth at the same instants "
+                                                      "(diagnostic)")):
+            if col not in g:
+                continue
             x = g[col].dropna()
+            if col.endswith("_matched") and not len(x):
+                continue
             radius = col == "rms_z_radius"
             if not len(x):
                 md.append(f"| {what} | {c} | {'no station with true κ > 5σ' if radius else 'no joint σ'} | "
@@ -258,6 +290,10 @@ def report(df: pd.DataFrame, command: str) -> str:
                      "radius in target": f"{int(((zr >= 0.7) & (zr <= 1.5)).sum())}/{len(zr)}" if len(zr) else "–",
                      "median sigma curv [1/m]": float(g.median_sigma_curv.median()),
                      "median RMS err curv [1/m]": float(g.rms_err_curv.median()),
+                     "median RMS z curv, truth at the same instants": float(g.rms_z_curvature_matched.median())
+                     if "rms_z_curvature_matched" in g else np.nan,
+                     "median RMS err curv, same instants [1/m]": float(g.rms_err_curv_matched.median())
+                     if "rms_err_curv_matched" in g else np.nan,
                      "median estimate [s]": float(g.estimate_s.median())})
     md += _table(pd.DataFrame(rows)) + [""]
     det = df[df.config == Path(BORE).stem]

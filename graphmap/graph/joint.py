@@ -34,10 +34,9 @@ How, without subtracting metres^2 numbers
        neither (each factor once; a factor reaching from before a window to after it
        widens the window's context by chunks until none does). Everything but the
        window's poses is eliminated from it: their marginal information ``I``, still in
-       information form (no inverse yet). Its square-root rows (``eigh``; QR's own
-       rows in the QR case) get their
-       position columns rotated to ``n`` (Pose3's translation tangent is body frame:
-       ``dp = R dt``) and the change of variables ``p_k = p_s + u_k`` (``p_s``'s column:
+       information form (no inverse yet). Its square-root rows (``eigh``; QR's own rows
+       in the QR case) get their position columns rotated to ``n`` (Pose3's translation
+       tangent is body frame: ``dp = R dt``) and the change of variables ``p_k = p_s + u_k`` (``p_s``'s column:
        the sum of the window's position columns); one Householder QR with the columns
        ordered rotations, ``p_s``, then the ``u`` leaves in its trailing block ``R_uu``,
        the square-root information of the marginal of the ``u`` alone. Stored is
