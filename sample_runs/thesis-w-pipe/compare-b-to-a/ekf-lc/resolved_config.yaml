@@ -1,6 +1,6 @@
 # graphmap resolved configuration (all defaults filled in)
 method: ekf-lc
-run: /work/main/sample_runs/thesis-w-pipe/run-b-to-a
+run: /tmp/wt/sample_runs/thesis-w-pipe/run-b-to-a
 estimators:
   source: null
   fg:
@@ -15,7 +15,7 @@ estimators:
     quantisation_prior_sigma_scale: 1.0
     odometer_distance_noise_m_per_rts: null
     odometer_imu_noise_floor: true
-    nonholonomic_sigma_m_per_s: 0.01
+    nonholonomic_sigma_m_per_s: 0.003
     nonholonomic_point: imu
     nonholonomic_kernel: huber
     nonholonomic_kernel_threshold: 3.0
@@ -24,7 +24,7 @@ estimators:
     mount_heading_sigma_rad: 0.017453292519943295
     gravity_correction: true
     imu_noise_scale: 1.0
-    bias_model: gauss-markov
+    bias_model: random-walk
     bias_random_walk_scale: 1.0
     imu_integration_sigma_m_per_s_rthz: 0.0001
     accel_bias_prior_sigma_m_per_s2: 0.01
