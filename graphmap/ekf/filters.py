@@ -726,7 +726,15 @@ def rts_smooth(out: FilterOutput, lag_one: bool = False) -> FilterOutput:
     the output of the causal variants (``EkfOptions.interval_corrections``).
     Limitation: inside a still interval the spread correction still moves the estimate
     (a first ZUPT's position correction through the correlations: 0.87 m on ekf-tc,
-    reference W seed 1)."""
+    reference W seed 1).
+
+    The recursion is exact for a linear-Gaussian model (tests/ekf/test_ekf_rts.py checks
+    it against the joint-Gaussian smoother), so unlike the two-filter fusion, which
+    anchors each pass at its own fix, it is only as good as the model's dynamics: with
+    the accelerometer-bias process noise of the in-run instability alone, it carried the
+    bias learnt by the exit back over the whole pull (reference W seed 1: 0.273 m max
+    height against the two-filter's 0.042 m; ``EkfOptions.accel_attitude_error_m_per_s2``
+    says why and what fixed it)."""
     rec = out.smoother
     if rec is not None and lag_one:
         return _lag_one(out, rec)
