@@ -49,7 +49,7 @@ import numpy as np
 from graphmap.config import PipeConfig
 from graphmap.evaluate import Centreline
 from graphmap.geodesy import LocalFrame
-from graphmap.results import JointPositionCovariance, TrajectoryEstimate
+from graphmap.results import TrajectoryEstimate
 from graphmap.rundata import GroundSurface, Run
 
 CURVATURE_STEP_M = 0.25  # spacing of the curvature stations along chainage
@@ -172,9 +172,8 @@ def _curvature_sigma(joint, t_pts: np.ndarray, grad: np.ndarray) -> np.ndarray:
     keyframes, so kappa's gradient on the six keyframe terms sums to zero (a common shift
     of the points leaves the curvature unchanged).
 
-    ``joint``: a ``graphmap.graph.joint.RelativePositionCovariance`` (the positions relative
-    to each other: var = |S^T g|^2, never negative), or a
-    ``graphmap.results.JointPositionCovariance`` (banded absolute covariances, g^T C g)."""
+    ``joint``: a ``graphmap.results.RelativePositionCovariance`` (the positions relative
+    to each other: var = |S^T g|^2, never negative)."""
     tk = joint.t_s
     K = len(tk)
     i = np.clip(np.searchsorted(tk, t_pts, side="right") - 1, 0, max(K - 2, 0))
@@ -182,22 +181,7 @@ def _curvature_sigma(joint, t_pts: np.ndarray, grad: np.ndarray) -> np.ndarray:
     kf = np.concatenate([i, np.minimum(i + 1, K - 1)], axis=1)  # (M, 6)
     w = np.concatenate([1.0 - f, f], axis=1)  # (M, 6)
     g = np.concatenate([grad, grad], axis=1) * w[..., None]  # (M, 6, 3) gradient on each keyframe term
-    if hasattr(joint, "combination_variance"):
-        return np.sqrt(joint.combination_variance(kf, g))
-    band = joint.band
-    var = np.zeros(len(t_pts))
-    ok = np.ones(len(t_pts), bool)
-    for a in range(6):
-        for b in range(6):
-            ka, kb = kf[:, a], kf[:, b]
-            d = kb - ka
-            ok &= np.abs(d) <= band
-            dc = np.clip(np.abs(d), 0, band)
-            lo = np.where(d >= 0, ka, kb)
-            C = joint.cov_m2[lo, dc]  # Cov(p_lo, p_lo+|d|)
-            C = np.where((d >= 0)[:, None, None], C, np.swapaxes(C, 1, 2))  # Cov(p_ka, p_kb)
-            var += np.einsum("mi,mij,mj->m", g[:, a], C, g[:, b])
-    return np.where(ok, np.sqrt(np.maximum(var, 0.0)), np.nan)
+    return np.sqrt(joint.combination_variance(kf, g))
 
 
 def chainage_times(cl: Centreline, s_m: np.ndarray) -> np.ndarray:

@@ -116,25 +116,65 @@ class Quality:
 
 
 @dataclass(frozen=True)
-class JointPositionCovariance:
-    """The smoother's joint posterior of neighbouring keyframe positions (factor graph,
-    ``graphmap.graph.joint``), what bend radius sigma needs (``graphmap.asbuilt``):
-    ``cov_m2[k, d] = Cov(p_k, p_{k+d})`` in ``n`` (3 x 3, e/n/u), d = 0 .. band; blocks past
-    the last keyframe are zero. Pairs further apart than ``band`` keyframes are not kept."""
+class RelativePositionCovariance:
+    """The smoother's joint posterior of neighbouring keyframe positions relative to each
+    other (factor graph, ``graphmap.graph.joint``), what bend radius sigma needs (``graphmap.asbuilt``).
+
+    Window ``w`` holds keyframes ``start[w] .. start[w] + L - 1`` (``L = 2 x band``, fewer
+    at the end of the pass); ``sqrt_cov_m[w]`` (3L x 3L) is ``S`` with ``Cov(u) = S S^T``
+    for ``u_a = p_{start+a} - p_{start}`` in ``n`` (e/n/u; rows of ``a = 0`` are zero).
+    Any keyframes at most ``band`` apart lie together in the window starting at
+    ``band x floor(first / band)``."""
 
     t_s: np.ndarray  # (K,) keyframe times
     p_n_m: np.ndarray  # (K, 3) keyframe positions
-    cov_m2: np.ndarray  # (K, band + 1, 3, 3)
+    band: int
+    start: np.ndarray  # (W,) first keyframe of each window (= w x band)
+    length: np.ndarray  # (W,) keyframes in each window
+    sqrt_cov_m: np.ndarray  # (W, 3 x 2band, 3 x 2band), zero-padded past a short window's end
+    elimination: str = "cholesky"  # or "qr" (relative_position_covariance)
 
-    @property
-    def band(self) -> int:
-        return int(self.cov_m2.shape[1]) - 1
+    def window_of(self, kf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For sets of keyframe indices ``kf`` (M, n): the window holding each set and
+        whether it does (False: the set is more than ``band`` keyframes wide)."""
+        kf = np.asarray(kf, int)
+        w = np.clip(kf.min(axis=1) // max(self.band, 1), 0, len(self.start) - 1)
+        ok = (kf.min(axis=1) >= self.start[w]) & (kf.max(axis=1) < self.start[w] + self.length[w])
+        return w, ok
 
-    def cov(self, i: int, j: int) -> np.ndarray:
-        """Cov(p_i, p_j) (3 x 3); KeyError beyond the band."""
-        if abs(i - j) > self.band:
-            raise KeyError(f"keyframes {i} and {j} are more than {self.band} apart")
-        return self.cov_m2[i, j - i] if j >= i else self.cov_m2[j, i - j].T
+    def combination_variance(self, kf: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """Variance of ``sum_a g[m, a] . p[kf[m, a]]`` for each row m, for weights whose sum
+        over a is zero (a translation-invariant combination, e.g. a curvature's gradient:
+        a common shift of the keyframes does not change it). ``kf`` (M, n) keyframe
+        indices (repeats allowed), ``g`` (M, n, 3). NaN where the keyframes do not fit in
+        one window."""
+        kf = np.asarray(kf, int)
+        g = np.asarray(g, float)
+        out = np.full(len(kf), np.nan)
+        if not len(kf):
+            return out
+        w, ok = self.window_of(kf)
+        n3 = self.sqrt_cov_m.shape[1]
+        for wi in np.unique(w[ok]):
+            m = np.flatnonzero(ok & (w == wi))
+            G = np.zeros((len(m), n3))
+            a = kf[m] - self.start[wi]  # (m, n) window coordinates
+            for c in range(3):
+                np.add.at(G, (np.repeat(np.arange(len(m)), a.shape[1]), (3 * a + c).ravel()), g[m, :, c].ravel())
+            out[m] = np.sum((G @ self.sqrt_cov_m[wi]) ** 2, axis=1)
+        return out
+
+    def relative_cov(self, i: int, j: int, ref: int) -> np.ndarray:
+        """Cov(p_i - p_ref, p_j - p_ref) (3 x 3); KeyError when the three keyframes are not
+        within ``band`` of each other."""
+        kf = np.array([[i, j, ref]])
+        w, ok = self.window_of(kf)
+        if not ok[0]:
+            raise KeyError(f"keyframes {i}, {j}, {ref} are more than {self.band} apart")
+        w = int(w[0])
+        s = self.sqrt_cov_m[w]
+        b = lambda k: s[3 * (k - self.start[w]):3 * (k - self.start[w]) + 3]  # noqa: E731 - rows of u_k
+        return (b(i) - b(ref)) @ (b(j) - b(ref)).T
 
 
 @dataclass(frozen=True)
@@ -232,7 +272,7 @@ class TrajectoryEstimate:
     runtime_s: float = 0.0  # wall time of the estimation itself
     notes: tuple[str, ...] = ()  # human-readable remarks for the report, besides the solver stages
     quality: Quality | None = None  # the adjustment's self-test (graphmap.integrity)
-    joint_position_cov: JointPositionCovariance | None = None  # neighbouring keyframes' joint posterior (FG only)
+    joint_position_cov: RelativePositionCovariance | None = None  # neighbouring keyframes' joint posterior (FG only)
     stages: tuple[SolverStage, ...] = ()  # the solve, stage by stage (rendered by stage_lines)
 
     @property

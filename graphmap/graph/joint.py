@@ -54,11 +54,12 @@ from __future__ import annotations
 import logging
 from collections import defaultdict
 from contextlib import contextmanager
-from dataclasses import dataclass
 from typing import Callable
 
 import gtsam
 import numpy as np
+
+from graphmap.results import RelativePositionCovariance
 
 log = logging.getLogger(__name__)
 
@@ -93,68 +94,6 @@ def _blas_one_thread():
 MAX_BAND = 120  # keyframes; a longer still period inside a span leaves that span without sigma
 SPAN_MARGIN = 1.25  # the band covers this many curvature spans (chainage of the keyframe track)
 RESOLUTION = 1e3  # Cholesky's window information must resolve its weakest direction to this x eps (else QR)
-
-
-@dataclass(frozen=True)
-class RelativePositionCovariance:
-    """The smoother's joint posterior of neighbouring keyframe positions relative to each
-    other (factor graph, this module), what bend radius sigma needs (``graphmap.asbuilt``).
-
-    Window ``w`` holds keyframes ``start[w] .. start[w] + L - 1`` (``L = 2 x band``, fewer
-    at the end of the pass); ``sqrt_cov_m[w]`` (3L x 3L) is ``S`` with ``Cov(u) = S S^T``
-    for ``u_a = p_{start+a} - p_{start}`` in ``n`` (e/n/u; rows of ``a = 0`` are zero).
-    Any keyframes at most ``band`` apart lie together in the window starting at
-    ``band x floor(first / band)``."""
-
-    t_s: np.ndarray  # (K,) keyframe times
-    p_n_m: np.ndarray  # (K, 3) keyframe positions
-    band: int
-    start: np.ndarray  # (W,) first keyframe of each window (= w x band)
-    length: np.ndarray  # (W,) keyframes in each window
-    sqrt_cov_m: np.ndarray  # (W, 3 x 2band, 3 x 2band), zero-padded past a short window's end
-    elimination: str = "cholesky"  # or "qr" (relative_position_covariance)
-
-    def window_of(self, kf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """For sets of keyframe indices ``kf`` (M, n): the window holding each set and
-        whether it does (False: the set is more than ``band`` keyframes wide)."""
-        kf = np.asarray(kf, int)
-        w = np.clip(kf.min(axis=1) // max(self.band, 1), 0, len(self.start) - 1)
-        ok = (kf.min(axis=1) >= self.start[w]) & (kf.max(axis=1) < self.start[w] + self.length[w])
-        return w, ok
-
-    def combination_variance(self, kf: np.ndarray, g: np.ndarray) -> np.ndarray:
-        """Variance of ``sum_a g[m, a] . p[kf[m, a]]`` for each row m, for weights whose sum
-        over a is zero (a translation-invariant combination, e.g. a curvature's gradient:
-        a common shift of the keyframes does not change it). ``kf`` (M, n) keyframe
-        indices (repeats allowed), ``g`` (M, n, 3). NaN where the keyframes do not fit in
-        one window."""
-        kf = np.asarray(kf, int)
-        g = np.asarray(g, float)
-        out = np.full(len(kf), np.nan)
-        if not len(kf):
-            return out
-        w, ok = self.window_of(kf)
-        n3 = self.sqrt_cov_m.shape[1]
-        for wi in np.unique(w[ok]):
-            m = np.flatnonzero(ok & (w == wi))
-            G = np.zeros((len(m), n3))
-            a = kf[m] - self.start[wi]  # (m, n) window coordinates
-            for c in range(3):
-                np.add.at(G, (np.repeat(np.arange(len(m)), a.shape[1]), (3 * a + c).ravel()), g[m, :, c].ravel())
-            out[m] = np.sum((G @ self.sqrt_cov_m[wi]) ** 2, axis=1)
-        return out
-
-    def relative_cov(self, i: int, j: int, ref: int) -> np.ndarray:
-        """Cov(p_i - p_ref, p_j - p_ref) (3 x 3); KeyError when the three keyframes are not
-        within ``band`` of each other."""
-        kf = np.array([[i, j, ref]])
-        w, ok = self.window_of(kf)
-        if not ok[0]:
-            raise KeyError(f"keyframes {i}, {j}, {ref} are more than {self.band} apart")
-        w = int(w[0])
-        s = self.sqrt_cov_m[w]
-        b = lambda k: s[3 * (k - self.start[w]):3 * (k - self.start[w]) + 3]  # noqa: E731 - rows of u_k
-        return (b(i) - b(ref)) @ (b(j) - b(ref)).T
 
 
 def band_for_span(p_kf_n_m: np.ndarray, span_m: float, max_band: int = MAX_BAND) -> int:
