@@ -93,17 +93,29 @@ def _max_errors(run, est):
 
 
 def test_fg_batch_uses_sections_and_joints_and_gains_in_height(w_run):
-    plain = graph.estimate(w_run, GraphOptions(**PLAIN))
-    est = graph.estimate(w_run)
+    """The pipe factors hold the height where the odometer's sideways constraint is loose
+    (non-holonomic sigma 0.01 m/s, the default before 8264ab4): measured on this seed max
+    h / v 0.043 / 0.062 m plain, 0.043 / 0.019 m with sections and joints. At the default
+    0.003 m/s the constraint observes the mount angles and holds the height itself
+    (0.019 m plain, 0.018 m with the pipe factors): there they must not cost accuracy."""
+    loose = dict(nonholonomic_sigma_m_per_s=0.01)
+    plain = graph.estimate(w_run, GraphOptions(**PLAIN, **loose))
+    est = graph.estimate(w_run, GraphOptions(**loose))
     notes = "\n".join(est.notes)
     assert "straight sections (chainage, m): " in notes and notes.count(" pts)") == 5
     assert "joints (bends as joints, pipe length 6 m)" in notes
     h0, v0, _ = _max_errors(w_run, plain)
     h1, v1, e1 = _max_errors(w_run, est)
-    # measured on this seed: max h / v 0.043 / 0.062 m plain, 0.043 / 0.019 m with sections and joints
     assert v1 < 0.6 * v0
     assert h1 < h0 + 0.01
     z = np.sqrt(np.mean((e1 / est.sigma_p_n_m) ** 2))
+    assert 0.5 < z < 1.6
+    default_plain, default = graph.estimate(w_run, GraphOptions(**PLAIN)), graph.estimate(w_run)
+    h2, v2, _ = _max_errors(w_run, default_plain)
+    h3, v3, e3 = _max_errors(w_run, default)
+    assert v3 <= v2 + 0.002 and h3 < h2 + 0.01
+    assert v3 < v1 + 0.002  # the tighter constraint is no worse in height than the pipe factors were
+    z = np.sqrt(np.mean((e3 / default.sigma_p_n_m) ** 2))
     assert 0.5 < z < 1.6
 
 
