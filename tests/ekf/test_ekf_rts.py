@@ -13,7 +13,6 @@ from graphmap.ekf.mechanisation import matrix_to_rotvec
 from graphmap.ekf.options import EkfOptions
 from graphmap.errors import InputError
 from graphmap.evaluate import metrics, truth_trajectory_enu
-from graphmap.sim import load_sim_config, simulate
 
 
 # --- the recursion against the exact smoother ----------------------------------------------
@@ -98,13 +97,6 @@ def test_rts_recursion_is_the_exact_smoother_on_a_linear_gaussian_toy():
 
 
 # --- the simulated reference W ---------------------------------------------------------------
-@pytest.fixture(scope="module")
-def run():
-    cfg = load_sim_config("configs/thesis_w_pipe.yaml")
-    cfg = dataclasses.replace(cfg, odometer=dataclasses.replace(cfg.odometer, slips_s=()))
-    return simulate(cfg, seed=1).forward
-
-
 def _max_height_m(run, options):
     est = ekf.estimate(run, "ekf-tc-robust-fb", options)
     return metrics(est, run).markers.height.max_m, est

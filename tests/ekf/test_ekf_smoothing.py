@@ -1,7 +1,6 @@
 """The forward-backward EKF's track is smooth (issue 17): no step at the update epochs,
 the RTS smoother option runs with its matrices at the update epochs only."""
 
-import dataclasses
 
 import numpy as np
 import pytest
@@ -9,14 +8,6 @@ import pytest
 from graphmap import ekf
 from graphmap.ekf.options import EkfOptions
 from graphmap.evaluate import centreline, metrics, truth_trajectory_enu
-from graphmap.sim import load_sim_config, simulate
-
-
-@pytest.fixture(scope="module")
-def run():
-    cfg = load_sim_config("configs/thesis_w_pipe.yaml")
-    cfg = dataclasses.replace(cfg, odometer=dataclasses.replace(cfg.odometer, slips_s=()))
-    return simulate(cfg, seed=1).forward
 
 
 def _height_steps_at_updates(run, est):
