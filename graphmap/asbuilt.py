@@ -49,7 +49,7 @@ import numpy as np
 from graphmap.config import PipeConfig
 from graphmap.evaluate import Centreline
 from graphmap.geodesy import LocalFrame
-from graphmap.results import TrajectoryEstimate
+from graphmap.results import RelativePositionCovariance, TrajectoryEstimate
 from graphmap.rundata import GroundSurface, Run
 
 CURVATURE_STEP_M = 0.25  # spacing of the curvature stations along chainage
@@ -166,14 +166,11 @@ def curvature_stations(length_m: float, span_m: float, step_m: float = CURVATURE
     return np.arange(0.5 * span_m, length_m - 0.5 * span_m + 1e-9, step_m)
 
 
-def _curvature_sigma(joint, t_pts: np.ndarray, grad: np.ndarray) -> np.ndarray:
+def _curvature_sigma(joint: RelativePositionCovariance, t_pts: np.ndarray, grad: np.ndarray) -> np.ndarray:
     """sigma of kappa from the joint keyframe covariance; t_pts (M, 3) the points' times,
     grad (M, 3, 3) d kappa / d point. Each point is the time-linear interpolation of its two
     keyframes, so kappa's gradient on the six keyframe terms sums to zero (a common shift
-    of the points leaves the curvature unchanged).
-
-    ``joint``: a ``graphmap.results.RelativePositionCovariance`` (the positions relative
-    to each other: var = |S^T g|^2, never negative)."""
+    of the points leaves the curvature unchanged); var = |S^T g|^2, never negative."""
     tk = joint.t_s
     K = len(tk)
     i = np.clip(np.searchsorted(tk, t_pts, side="right") - 1, 0, max(K - 2, 0))
@@ -203,6 +200,14 @@ def chainage_times(cl: Centreline, s_m: np.ndarray) -> np.ndarray:
     return np.where(slow[j], t[j + 1], out)
 
 
+def span_times(cl: Centreline, stations_m: np.ndarray, span_m: float) -> np.ndarray:
+    """(M, 3) the times of each station's three span points (start, middle, end;
+    ``chainage_times``): the instants whose keyframes the curvature sigma is for."""
+    if not len(stations_m):
+        return np.zeros((0, 3))
+    return np.column_stack([chainage_times(cl, stations_m + d) for d in (-0.5 * span_m, 0.0, 0.5 * span_m)])
+
+
 def bend_profile(cl: Centreline, est: TrajectoryEstimate, pipe: PipeConfig) -> BendProfile:
     span = pipe.curvature_span_m
     s = curvature_stations(cl.length_m, span)
@@ -211,9 +216,7 @@ def bend_profile(cl: Centreline, est: TrajectoryEstimate, pipe: PipeConfig) -> B
     joint = est.joint_position_cov
     if joint is None:
         return BendProfile(span, s, kappa, None, pipe.outer_diameter_m, NOT_AVAILABLE.format(method=est.method))
-    t_pts = np.column_stack([chainage_times(cl, s + d) for d in (-0.5 * span, 0.0, 0.5 * span)]) \
-        if len(s) else np.zeros((0, 3))
-    sig = _curvature_sigma(joint, t_pts, _menger_gradient(P)) if len(s) else np.zeros(0)
+    sig = _curvature_sigma(joint, span_times(cl, s, span), _menger_gradient(P)) if len(s) else np.zeros(0)
     return BendProfile(span, s, kappa, sig, pipe.outer_diameter_m, "joint posterior")
 
 

@@ -123,8 +123,7 @@ def _components(b: A.BendProfile, cl, est, tc) -> dict:
     lat = np.cross([0.0, 0.0, 1.0], t)
     lat /= np.linalg.norm(lat, axis=1, keepdims=True)
     ver = np.cross(t, lat)
-    t_pts = np.column_stack([np.interp(b.chainage_m + d, cl.chainage_m, cl.t_s)
-                             for d in (-0.5 * b.span_m, 0.0, 0.5 * b.span_m)])
+    t_pts = A.span_times(cl, b.chainage_m, b.span_m)
     out = {}
     for name, u in (("along", t), ("lateral", lat), ("vertical", ver)):
         g = np.stack([u, -2 * u, u], axis=1)
@@ -144,17 +143,11 @@ def _matched(b: A.BendProfile, cl, run) -> dict:
     tt = truth_trajectory_enu(run, cl.frame)
     if tt is None or not len(b.chainage_m):
         return {}
-    t_pts = np.column_stack([A.chainage_times(cl, b.chainage_m + d) for d in (-0.5 * b.span_m, 0.0, 0.5 * b.span_m)])
+    t_pts = A.span_times(cl, b.chainage_m, b.span_m)
     P = np.stack([np.column_stack([np.interp(t_pts[:, i], tt[0], tt[1][:, ax]) for ax in range(3)])
                   for i in range(3)], axis=1)
-    kt = A.menger_curvature(P[:, 0], P[:, 1], P[:, 2])
-    sk = b.sigma_curvature_per_m
-    z = (b.curvature_per_m - kt) / sk
-    bend = kt > 5 * sk
-    zr = (b.radius_m[bend] - 1 / kt[bend]) / b.sigma_radius_m[bend]
-    return {"rms_z_curvature_matched": float(np.sqrt(np.nanmean(z ** 2))),
-            "rms_z_radius_matched": float(np.sqrt(np.nanmean(zr ** 2))) if bend.any() else np.nan,
-            "rms_err_curv_matched": float(np.sqrt(np.nanmean((b.curvature_per_m - kt) ** 2)))}
+    s = _consistency(b, A.menger_curvature(P[:, 0], P[:, 1], P[:, 2]))
+    return {f"{k}_matched": s[k] for k in ("rms_z_curvature", "rms_z_radius", "rms_err_curv")}
 
 
 def one(config: str, seed: int, variant: str = "as-is", fg: dict | None = None, span_m: float | None = None) -> dict:
@@ -176,10 +169,10 @@ def one(config: str, seed: int, variant: str = "as-is", fg: dict | None = None, 
         return row
     sk = b.sigma_curvature_per_m
     row.update({"sigma_source": b.sigma_source, "sigma_nan_stations": int(np.isnan(sk).sum()),
-                # sigma 0: g^T C g <= 0 (clipped), the banded covariance not positive there
+                # sigma 0: a degenerate window (|S^T g| = 0; the absolute-frame covariance before 28fa4bf had 538)
                 "sigma_zero_stations": int((sk == 0).sum()), "joint_band": int(est.joint_position_cov.band),
                 # graph/joint.py's elimination: "cholesky", or "qr" where Cholesky does not resolve a window
-                "joint_elimination": getattr(est.joint_position_cov, "elimination", None)})
+                "joint_elimination": est.joint_position_cov.elimination})
     if (sk == 0).any():  # those stations are left out of the statistics (counted above)
         b = dataclasses.replace(b, sigma_curvature_per_m=np.where(sk > 0, sk, np.nan))
     row.update({**_consistency(b, kt), **_components(b, cl, est, tc), **_matched(b, cl, run)})
